@@ -1,0 +1,26 @@
+"""The package's rl-zoo3 hyperparameter file, ``sap.yml`` (the repository's ``hyperparams/sap.yml``)."""
+
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+HYPERPARAMS_PATH = Path(__file__).with_name("sap.yml")
+
+
+def load_hyperparams(env_id: str) -> dict[str, Any]:
+    """
+    The entry of ``sap.yml`` for ``env_id`` (or its ``default`` entry), with ``policy_kwargs`` turned
+    from rl-zoo3's string form into a dict.
+
+    :param env_id: a Gymnasium environment id
+    :return: the keyword arguments of :class:`sb3_sap.SAP`, plus ``n_timesteps`` and ``policy``
+    """
+    table = yaml.safe_load(HYPERPARAMS_PATH.read_text())
+    if env_id not in table and "default" not in table:
+        raise KeyError(f"No hyperparameters for env_id={env_id!r} in {HYPERPARAMS_PATH}, and no 'default' entry")
+    params = dict(table.get(env_id, table.get("default")))
+    if isinstance(params.get("policy_kwargs"), str):
+        # rl-zoo3 writes policy_kwargs as a Python expression; evaluate it with no builtins but dict.
+        params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict})
+    return params

@@ -1,0 +1,1 @@
+../../hyperparams/sap.yml

@@ -1,0 +1,92 @@
+"""The Q network of SAP, with a first layer split into a state part and an action part."""
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BaseModel
+from stable_baselines3.common.preprocessing import get_action_dim
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
+from torch import nn
+
+
+class ParticleCritic(BaseModel):
+    """
+    One or more Q networks ``Q(s, a) = MLP([phi(s), a])``. The first layer ``W [phi(s); a] + b`` is
+    stored as ``W_s phi(s) + b`` plus ``W_a a``, which is the same function. It lets ``q_particles``
+    evaluate B states against N shared particles with the state part computed once per state and the
+    action part once per particle, instead of pushing B x N concatenated rows through the first layer.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param net_arch: hidden layer sizes of each Q network (at least one)
+    :param features_extractor: network that extracts features from the observations
+    :param features_dim: number of features
+    :param activation_fn: activation function
+    :param normalize_images: whether to divide images by 255
+    :param n_critics: number of Q networks
+    """
+
+    features_extractor: BaseFeaturesExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 1,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor=features_extractor,
+            normalize_images=normalize_images,
+        )
+        if len(net_arch) < 1:
+            raise ValueError("net_arch must have at least one hidden layer for SAP's critic, got []")
+        action_dim = get_action_dim(action_space)
+        self.n_critics = n_critics
+        self.state_layers = nn.ModuleList()
+        self.action_layers = nn.ModuleList()
+        self.heads = nn.ModuleList()
+        for _ in range(n_critics):
+            # Initialise as one Linear on the concatenation, so the split keeps SB3's usual init.
+            joint = nn.Linear(features_dim + action_dim, net_arch[0])
+            state_layer = nn.Linear(features_dim, net_arch[0])
+            action_layer = nn.Linear(action_dim, net_arch[0], bias=False)
+            with th.no_grad():
+                state_layer.weight.copy_(joint.weight[:, :features_dim])
+                state_layer.bias.copy_(joint.bias)
+                action_layer.weight.copy_(joint.weight[:, features_dim:])
+            self.state_layers.append(state_layer)
+            self.action_layers.append(action_layer)
+            self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """
+        :param obs: a batch of observations
+        :param actions: one action per observation, shape ``(B, D)``
+        :return: one ``(B, 1)`` tensor of Q-values per critic
+        """
+        features = self.extract_features(obs, self.features_extractor)
+        return tuple(
+            head(state_layer(features) + action_layer(actions))
+            for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+        )
+
+    def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        Q of every state against every particle, in one batched pass per critic.
+
+        :param features: extracted features, shape ``(B, F)``
+        :param particles: actions shared by all states, shape ``(N, D)``
+        :return: Q-values of shape ``(n_critics, B, N)``
+        """
+        return th.stack(
+            [
+                head(state_layer(features).unsqueeze(1) + action_layer(particles).unsqueeze(0)).squeeze(-1)
+                for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+            ]
+        )

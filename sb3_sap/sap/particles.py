@@ -1,0 +1,217 @@
+"""The action particle set of SAP: the learnable Gaussians that take the place of an actor."""
+
+import torch as th
+from stable_baselines3.common.utils import polyak_update
+from torch import nn
+
+# Constants of the authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and how many
+# uniform candidates are offered for each particle that is re-drawn.
+DPP_BANDWIDTH = 0.1
+DPP_JITTER = 0.01
+DPP_CANDIDATES_PER_PARTICLE = 10
+
+
+def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:
+    """
+    Bring means back inside ``[-bound, bound]^D`` as in section IV-C of the paper: a mean whose
+    infinity norm exceeds the bound is rescaled along its own direction, unlike a clip.
+
+    :param means: particle means, shape ``(N, D)``
+    :param bound: the action bound ``l_a`` (1 in SB3's scaled action space)
+    :return: the projected means
+    """
+    inf_norm = means.abs().amax(dim=-1, keepdim=True)
+    # A zero row gives an infinite ratio, which the clamp turns back into 1.
+    return means * th.clamp(bound / inf_norm, max=1.0)
+
+
+def sequential_resample(means: th.Tensor, candidates: th.Tensor, d_min: float) -> tuple[th.Tensor, th.Tensor]:
+    """
+    Eq. 9 with the authors' sweep: particles are visited in order, and a particle closer than
+    ``d_min`` (Euclidean, as the paper states) to any other particle of the current set is replaced
+    by its candidate. A replaced particle is compared at its new place afterwards, so of a close pair
+    only one is moved.
+
+    :param means: particle means, shape ``(N, D)``
+    :param candidates: one fresh mean per particle, shape ``(N, D)``
+    :param d_min: the minimum distance between two means
+    :return: the new means and the boolean mask of the resampled particles
+    """
+    means = means.clone()
+    n_particles = means.shape[0]
+    threshold = d_min**2
+    resampled = th.zeros(n_particles, dtype=th.bool, device=means.device)
+    not_self = ~th.eye(n_particles, dtype=th.bool, device=means.device)
+    # A loop over particles with tensor ops only: it never waits on the device, and N is small.
+    for i in range(n_particles):
+        sq_dist = (means - means[i]).square().sum(dim=-1)
+        crowded = ((sq_dist < threshold) & not_self[i]).any()
+        means[i] = th.where(crowded, candidates[i], means[i])
+        resampled[i] = crowded
+    return means, resampled
+
+
+def crowded_mask(means: th.Tensor, d_min: float) -> th.Tensor:
+    """
+    Which particles to drop before a DPP re-draw: visited in order, a particle is dropped when it is
+    closer than ``d_min`` to another particle that is still kept.
+
+    :param means: particle means, shape ``(N, D)``
+    :param d_min: the minimum distance between two means
+    :return: boolean mask of the dropped particles
+    """
+    close = th.cdist(means, means).lt(d_min)
+    close.fill_diagonal_(False)
+    dropped = th.zeros(means.shape[0], dtype=th.bool, device=means.device)
+    for i in range(means.shape[0]):
+        dropped[i] = (close[i] & ~dropped).any()
+    return dropped
+
+
+def rbf_kernel(x: th.Tensor, y: th.Tensor, bandwidth: float) -> th.Tensor:
+    """:return: ``exp(-|x_i - y_j|^2 / bandwidth^2)`` for all pairs"""
+    return th.exp(-th.cdist(x, y).square() / bandwidth**2)
+
+
+def dpp_select(kept: th.Tensor, candidates: th.Tensor, k: int, bandwidth: float = DPP_BANDWIDTH) -> th.Tensor:
+    """
+    Greedy DPP: pick ``k`` candidates one at a time, each maximising the determinant of the RBF
+    kernel matrix (with ``DPP_JITTER`` on its diagonal) of the kept means and those picked so far.
+    By the Schur complement, ``det([[K, b], [b^T, c]]) = det(K) (c - b^T K^-1 b)``, so the best
+    candidate is the one with the largest ``c - b^T K^-1 b``, and no determinant is formed.
+
+    :param kept: the means that stay, shape ``(M, D)``
+    :param candidates: uniform candidate means, shape ``(C, D)`` with ``C >= k``
+    :param k: how many to pick
+    :param bandwidth: RBF bandwidth
+    :return: the indices of the picked candidates, in the order they were picked
+    """
+    chosen = kept
+    available = th.ones(candidates.shape[0], dtype=th.bool, device=candidates.device)
+    picked = []
+    for _ in range(k):
+        if chosen.shape[0] == 0:
+            gain = th.full((candidates.shape[0],), 1.0 + DPP_JITTER, device=candidates.device)
+        else:
+            gram = rbf_kernel(chosen, chosen, bandwidth)
+            gram = gram + DPP_JITTER * th.eye(chosen.shape[0], device=chosen.device)
+            cross = rbf_kernel(chosen, candidates, bandwidth)
+            gain = 1.0 + DPP_JITTER - (cross * th.linalg.solve(gram, cross)).sum(dim=0)
+        gain = gain.masked_fill(~available, -th.inf)
+        index = int(gain.argmax())
+        picked.append(index)
+        available[index] = False
+        chosen = th.cat([chosen, candidates[index : index + 1]])
+    return th.tensor(picked, dtype=th.long, device=candidates.device)
+
+
+class ActionParticles(nn.Module):
+    """
+    A set of N Gaussian action particles in SB3's scaled action space ``[-1, 1]^D``, with the target
+    copies that the authors' code keeps for the soft Bellman target.
+
+    :param n_particles: number of particles N (the paper's N_A)
+    :param action_dim: action dimension D
+    :param sigma_max: upper bound of every standard deviation; stds start uniform in ``[0, sigma_max]``
+    """
+
+    optimizer: th.optim.Optimizer
+
+    def __init__(self, n_particles: int, action_dim: int, sigma_max: float) -> None:
+        super().__init__()
+        self.n_particles = n_particles
+        self.action_dim = action_dim
+        self.sigma_max = sigma_max
+        self.means = nn.Parameter(th.empty(n_particles, action_dim).uniform_(-1.0, 1.0))
+        self.stds = nn.Parameter(th.empty(n_particles, action_dim).uniform_(0.0, sigma_max))
+        self.register_buffer("target_means", self.means.detach().clone())
+        self.register_buffer("target_stds", self.stds.detach().clone())
+
+    def sample(self, target: bool = False, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """
+        Draw one action per particle, ``clip(mu_i + sigma_i * eps_i, -1, 1)``. One draw of eps serves
+        a whole minibatch, as in the authors' code. The clip stops the gradient where it is active.
+
+        :param target: sample the target particles instead of the online ones
+        :param noise: eps to use, shape ``(N, D)``; drawn from N(0, I) when None
+        :return: the actions and the eps used, both of shape ``(N, D)``
+        """
+        means, stds = (self.target_means, self.target_stds) if target else (self.means, self.stds)
+        if noise is None:
+            noise = th.randn_like(means)
+        return th.clamp(means + stds * noise, -1.0, 1.0), noise
+
+    def sample_one(self, n_samples: int) -> th.Tensor:
+        """
+        The authors' warm-up exploration: pick a particle uniformly and sample its Gaussian.
+
+        :param n_samples: how many independent actions to draw
+        :return: actions of shape ``(n_samples, D)``
+        """
+        with th.no_grad():
+            index = th.randint(self.n_particles, (n_samples,), device=self.means.device)
+            noise = th.randn(n_samples, self.action_dim, device=self.means.device)
+            return th.clamp(self.means[index] + self.stds[index] * noise, -1.0, 1.0)
+
+    @th.no_grad()
+    def constrain_(self) -> None:
+        """Clip the stds to ``[0, sigma_max]`` and project the means back into the action box."""
+        self.stds.clamp_(0.0, self.sigma_max)
+        self.means.copy_(project_to_box(self.means))
+
+    @th.no_grad()
+    def resample_(self, mode: str, d_min: float) -> th.Tensor:
+        """
+        Replace crowded particles (eq. 9). New means are uniform in the action box, new stds uniform in
+        ``[0, sigma_max]``, and each resampled particle overwrites its target copy.
+
+        :param mode: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw) or ``"none"``
+        :param d_min: the minimum distance between two means
+        :return: the number of resampled particles, as a tensor (reading it would wait on the device)
+        """
+        if mode == "none":
+            return th.zeros((), dtype=th.long, device=self.means.device)
+        if mode == "random":
+            candidates = th.empty_like(self.means).uniform_(-1.0, 1.0)
+            new_means, resampled = sequential_resample(self.means, candidates, d_min)
+        elif mode == "dpp":
+            resampled = crowded_mask(self.means, d_min)
+            new_means = self.means.clone()
+            n_dropped = int(resampled.sum())
+            if n_dropped > 0:
+                candidates = th.empty(DPP_CANDIDATES_PER_PARTICLE * n_dropped, self.action_dim, device=self.means.device)
+                candidates.uniform_(-1.0, 1.0)
+                picked = dpp_select(self.means[~resampled], candidates, n_dropped)
+                new_means[resampled] = candidates[picked]
+        else:
+            raise ValueError(f"Unknown resampling mode {mode!r}: expected 'random', 'dpp' or 'none'")
+        new_stds = th.empty_like(self.stds).uniform_(0.0, self.sigma_max)
+        mask = resampled.unsqueeze(-1)
+        self.means.copy_(new_means)
+        self.stds.copy_(th.where(mask, new_stds, self.stds))
+        self.target_means.copy_(th.where(mask, self.means, self.target_means))
+        self.target_stds.copy_(th.where(mask, self.stds, self.target_stds))
+        return resampled.sum()
+
+    @th.no_grad()
+    def update_targets_(self, tau: float) -> None:
+        """Polyak-average the target particles towards the online ones."""
+        polyak_update([self.means, self.stds], [self.target_means, self.target_stds], tau)
+
+    @th.no_grad()
+    def diagnostics(self, d_min: float) -> dict[str, th.Tensor]:
+        """
+        The two panels of the paper's Fig. 1 and the mean std, as tensors.
+
+        :param d_min: the distance under which two means count as a close pair
+        :return: ``mean_distance`` (mean Euclidean distance over pairs of distinct particles),
+            ``close_pairs`` (number of unordered pairs closer than ``d_min``) and ``sigma_mean``
+        """
+        distances = th.cdist(self.means, self.means)
+        n_pairs = max(self.n_particles * (self.n_particles - 1), 1)
+        upper = th.triu(th.ones_like(distances, dtype=th.bool), diagonal=1)
+        return {
+            "mean_distance": distances.sum() / n_pairs,
+            "close_pairs": (distances.lt(d_min) & upper).sum(),
+            "sigma_mean": self.stds.mean(),
+        }

@@ -1,0 +1,207 @@
+"""The SAP policy: a softmax over the Q-values of a learnable set of action particles."""
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.torch_layers import (
+    BaseFeaturesExtractor,
+    CombinedExtractor,
+    FlattenExtractor,
+    NatureCNN,
+)
+from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
+from torch import nn
+
+from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.particles import ActionParticles
+
+
+def soft_value(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
+    """
+    ``V = alpha * logsumexp_i(Q_i / alpha)`` over the last dimension. ``torch.logsumexp`` subtracts
+    the maximum first, so neither a tiny alpha nor a large ``|Q|`` overflows.
+
+    :param q_values: Q-values, particles on the last dimension
+    :param ent_coef: the entropy coefficient alpha
+    :return: the soft state value
+    """
+    return ent_coef * th.logsumexp(q_values / ent_coef, dim=-1)
+
+
+def softmax_entropy(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
+    """:return: the entropy of ``softmax(Q / alpha)`` over the last dimension"""
+    log_probs = th.log_softmax(q_values / ent_coef, dim=-1)
+    return -(log_probs.exp() * log_probs).sum(dim=-1)
+
+
+class ActionParticlePolicy(BasePolicy):
+    """
+    Policy of SAP (eq. 5): ``pi(a_i | s) = softmax_i(Q(s, a_i) / alpha)`` over N Gaussian action
+    particles ``a_i = mu_i + sigma_i * eps_i``. The particle set takes the place of SAC's actor.
+
+    :param observation_space: observation space
+    :param action_space: action space (a bounded Box)
+    :param lr_schedule: learning rate schedule of the critic
+    :param net_arch: hidden layers of the Q network. Default ``[400, 300, 300]``, the paper's text and
+        Table I (the authors' code uses a 300/400 network with the action entering at the second layer)
+    :param activation_fn: activation function
+    :param features_extractor_class: features extractor to use
+    :param features_extractor_kwargs: keyword arguments of the features extractor
+    :param normalize_images: whether to divide images by 255
+    :param optimizer_class: optimizer of the critic and of the particles
+    :param optimizer_kwargs: extra keyword arguments of the optimizer
+    :param n_critics: number of Q networks; acting uses their mean
+    :param n_particles: number of particles N (the paper's N_A)
+    :param sigma_max: upper bound of each particle std, in the scaled action space
+    :param ent_coef: the entropy coefficient alpha of the softmax
+    :param particle_learning_rate: (initial) learning rate of the particle means and stds
+    """
+
+    critic: ParticleCritic
+    critic_target: ParticleCritic
+    particles: ActionParticles
+    ent_coef_tensor: th.Tensor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        net_arch: list[int] | None = None,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
+        features_extractor_kwargs: dict[str, Any] | None = None,
+        normalize_images: bool = True,
+        optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
+        optimizer_kwargs: dict[str, Any] | None = None,
+        n_critics: int = 1,
+        n_particles: int = 128,
+        sigma_max: float = 0.1,
+        ent_coef: float = 0.1,
+        particle_learning_rate: float = 1e-2,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor_class,
+            features_extractor_kwargs,
+            optimizer_class=optimizer_class,
+            optimizer_kwargs=optimizer_kwargs,
+            normalize_images=normalize_images,
+            # The particles live in [-1, 1]^D, so predict() must rescale to the env's bounds.
+            squash_output=True,
+        )
+        self.net_arch = [400, 300, 300] if net_arch is None else list(net_arch)
+        self.activation_fn = activation_fn
+        self.n_critics = n_critics
+        self.n_particles = n_particles
+        self.sigma_max = sigma_max
+        self.ent_coef = ent_coef
+        self.particle_learning_rate = particle_learning_rate
+        self._build(lr_schedule)
+
+    def _build(self, lr_schedule: Schedule) -> None:
+        self.critic = self.make_critic()
+        self.critic.optimizer = self.optimizer_class(
+            self.critic.parameters(),
+            lr=lr_schedule(1),
+            **self.optimizer_kwargs,  # type: ignore[call-arg]
+        )
+        self.critic_target = self.make_critic()
+        self.critic_target.load_state_dict(self.critic.state_dict())
+        self.critic_target.set_training_mode(False)
+
+        self.particles = ActionParticles(self.n_particles, self.action_space.shape[0], self.sigma_max)
+        self.particles.optimizer = self.optimizer_class(
+            self.particles.parameters(),
+            lr=self.particle_learning_rate,
+            **self.optimizer_kwargs,  # type: ignore[call-arg]
+        )
+        # A buffer, so that alpha travels with the weights (save, load, get_parameters).
+        self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
+
+    def make_critic(self) -> ParticleCritic:
+        features_extractor = self.make_features_extractor()
+        return ParticleCritic(
+            self.observation_space,
+            self.action_space,  # type: ignore[arg-type]
+            net_arch=self.net_arch,
+            features_extractor=features_extractor,
+            features_dim=features_extractor.features_dim,
+            activation_fn=self.activation_fn,
+            normalize_images=self.normalize_images,
+            n_critics=self.n_critics,
+        ).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(
+            dict(
+                net_arch=self.net_arch,
+                activation_fn=self.activation_fn,
+                n_critics=self.n_critics,
+                n_particles=self.n_particles,
+                sigma_max=self.sigma_max,
+                ent_coef=self.ent_coef,
+                lr_schedule=self._dummy_schedule,
+                particle_learning_rate=self.particle_learning_rate,
+                optimizer_class=self.optimizer_class,
+                optimizer_kwargs=self.optimizer_kwargs,
+                features_extractor_class=self.features_extractor_class,
+                features_extractor_kwargs=self.features_extractor_kwargs,
+            )
+        )
+        return data
+
+    def particle_q_values(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        The Q-values the policy acts on: the mean over the critics (the only one when ``n_critics=1``).
+
+        :param features: extracted features, shape ``(B, F)``
+        :param particles: actions shared by all states, shape ``(N, D)``
+        :return: Q-values of shape ``(B, N)``
+        """
+        return self.critic.q_particles(features, particles).mean(dim=0)
+
+    def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        return self._predict(obs, deterministic=deterministic)
+
+    def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
+        """
+        Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: sample the particles,
+        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training.
+        """
+        features = self.critic.extract_features(observation, self.critic.features_extractor)
+        if deterministic:
+            actions = self.particles.means
+            index = self.particle_q_values(features, actions).argmax(dim=1)
+        else:
+            actions, _ = self.particles.sample()
+            logits = self.particle_q_values(features, actions) / self.ent_coef_tensor
+            index = th.distributions.Categorical(logits=logits).sample()
+        return actions[index]
+
+    def set_training_mode(self, mode: bool) -> None:
+        self.critic.set_training_mode(mode)
+        self.training = mode
+
+
+MlpPolicy = ActionParticlePolicy
+
+
+class CnnPolicy(ActionParticlePolicy):
+    """ActionParticlePolicy with a NatureCNN features extractor, for image observations."""
+
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+
+
+class MultiInputPolicy(ActionParticlePolicy):
+    """ActionParticlePolicy with a CombinedExtractor, for Dict observations."""
+
+    def __init__(
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+    ) -> None:
+        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)

@@ -1,0 +1,396 @@
+"""Soft Action Particle (SAP, Kang, Lee and Oh, IROS 2019) as an SB3 off-policy algorithm."""
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.noise import ActionNoise
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
+from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
+from torch.nn import functional as F
+
+from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.particles import ActionParticles
+from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
+
+SelfSAP = TypeVar("SelfSAP", bound="SAP")
+
+PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
+RESAMPLING_MODES = ("random", "dpp", "none")
+
+
+class SAP(OffPolicyAlgorithm):
+    """
+    Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
+    ``softmax_i(Q(s, a_i) / alpha)`` and the critic learns from the soft target
+    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)``. Every ``particle_update_interval``
+    gradient steps the particles climb the policy-weighted gradient of Q (eq. 7/8), their means are
+    projected back into the action box, and crowded particles are resampled (eq. 9).
+
+    Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
+    Defaults follow the paper and the authors' code (rllab-snu/soft_action_particle_method), as noted.
+
+    :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
+    :param env: the environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: learning rate of the Q network (authors' code: 1e-4), a float or a schedule
+    :param particle_learning_rate: Adam learning rate of the particle means and stds (authors' code: 1e-2)
+    :param buffer_size: size of the replay buffer (authors' code: 1e6)
+    :param learning_starts: steps of warm-up before learning, in which a uniformly picked particle's
+        Gaussian is sampled, as the authors do (authors' code: 10,000)
+    :param batch_size: minibatch size (authors' code: 100)
+    :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
+    :param gamma: discount factor (authors' code: 0.99)
+    :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
+    :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
+    :param action_noise: optional extra action noise; SAP explores through its softmax without it
+    :param replay_buffer_class: replay buffer class (chosen automatically when None)
+    :param replay_buffer_kwargs: keyword arguments of the replay buffer
+    :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
+    :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
+    :param n_particles: number of particles N, the paper's N_A (paper, Table I: 128)
+    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
+        (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle)
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). The authors'
+        code compares the squared distance with its ``min_d``, so their 0.3 is ``sqrt(0.3) = 0.548`` here
+    :param sigma_max: upper bound of every particle std in the scaled action space (code: bound / 10)
+    :param particle_update_interval: gradient steps between particle updates, the paper's c (100)
+    :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
+        the "Grad" ablation) or ``"none"`` (fixed particles)
+    :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice
+        for Swimmer and Hopper) or ``"none"``
+    :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
+        (default, as the authors' code does: the target then moves as slowly as the target critic, instead
+        of jumping every ``particle_update_interval`` steps) or from the online particles
+    :param n_critics: number of Q networks; with more than one the soft target takes their minimum,
+        while the particle update and acting use their mean
+    :param target_update_interval: gradient steps between two Polyak updates of the target critic
+    :param stats_window_size: window size for the rollout logging
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments for the policy on creation (``net_arch``, ...)
+    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: seed for the pseudo random generators
+    :param device: device (cpu, cuda, ...) on which the code should be run
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: ActionParticlePolicy
+    critic: ParticleCritic
+    critic_target: ParticleCritic
+    particles: ActionParticles
+
+    def __init__(
+        self,
+        policy: str | type[ActionParticlePolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1e-4,
+        particle_learning_rate: float | Schedule = 1e-2,
+        buffer_size: int = 1_000_000,
+        learning_starts: int = 10_000,
+        batch_size: int = 100,
+        tau: float = 0.001,
+        gamma: float = 0.99,
+        train_freq: int | tuple[int, str] = 1,
+        gradient_steps: int = 1,
+        action_noise: ActionNoise | None = None,
+        replay_buffer_class: type[ReplayBuffer] | None = None,
+        replay_buffer_kwargs: dict[str, Any] | None = None,
+        optimize_memory_usage: bool = False,
+        n_steps: int = 1,
+        n_particles: int = 128,
+        ent_coef: float = 0.1,
+        d_min: float = 0.3,
+        sigma_max: float = 0.1,
+        particle_update_interval: int = 100,
+        particle_update: str = "weighted",
+        resampling: str = "random",
+        use_target_particles: bool = True,
+        n_critics: int = 1,
+        target_update_interval: int = 1,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        _check_hyperparameters(
+            n_particles=n_particles,
+            ent_coef=ent_coef,
+            d_min=d_min,
+            sigma_max=sigma_max,
+            particle_update_interval=particle_update_interval,
+            particle_update=particle_update,
+            resampling=resampling,
+            n_critics=n_critics,
+        )
+        if not isinstance(env, str) and env is not None:
+            # Before SB3's own assertion, which does not name the parameter.
+            _check_action_space(env.action_space)
+        super().__init__(
+            policy,
+            env,
+            learning_rate,
+            buffer_size,
+            learning_starts,
+            batch_size,
+            tau,
+            gamma,
+            train_freq,
+            gradient_steps,
+            action_noise,
+            replay_buffer_class=replay_buffer_class,
+            replay_buffer_kwargs=replay_buffer_kwargs,
+            optimize_memory_usage=optimize_memory_usage,
+            n_steps=n_steps,
+            policy_kwargs=policy_kwargs,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            support_multi_env=True,
+            sde_support=False,
+            # Checked by _check_action_space, with a message that says what is wrong.
+            supported_action_spaces=None,
+        )
+        self.particle_learning_rate = particle_learning_rate
+        self.n_particles = int(n_particles)
+        self.ent_coef = float(ent_coef)
+        self.d_min = float(d_min)
+        self.sigma_max = float(sigma_max)
+        self.particle_update_interval = int(particle_update_interval)
+        self.particle_update = particle_update
+        self.resampling = resampling
+        self.use_target_particles = use_target_particles
+        self.n_critics = int(n_critics)
+        self.target_update_interval = target_update_interval
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        _check_action_space(self.action_space)
+        self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
+        # The algorithm's own settings reach the policy here, so the two cannot disagree (a copy: the
+        # caller's dict stays as it was). The policy only needs the first particle learning rate; train()
+        # follows the schedule from there.
+        self.policy_kwargs = {
+            **self.policy_kwargs,
+            "n_particles": self.n_particles,
+            "sigma_max": self.sigma_max,
+            "ent_coef": self.ent_coef,
+            "n_critics": self.n_critics,
+            "particle_learning_rate": self.particle_lr_schedule(1),
+        }
+        super()._setup_model()
+        self._create_aliases()
+        self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
+        self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        self._particle_diagnostics: dict[str, th.Tensor] = {}
+
+    def _create_aliases(self) -> None:
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+        self.particles = self.policy.particles
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        self._update_learning_rate(self.critic.optimizer)
+        update_learning_rate(self.particles.optimizer, self.particle_lr_schedule(self._current_progress_remaining))
+        ent_coef = self.policy.ent_coef_tensor
+
+        # Statistics stay on the device until the end of the call, so the loop never waits on it.
+        critic_losses, q_means, entropies = [], [], []
+        for _ in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            # For n-step replay, the discount is gamma**n (or less after an early termination).
+            discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
+
+            with th.no_grad():
+                target_q_values, next_q_values = self.soft_target(
+                    replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
+                )
+                entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
+
+            current_q_values = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
+            assert isinstance(critic_loss, th.Tensor)
+            critic_losses.append(critic_loss.detach())
+            q_means.append(current_q_values[0].detach().mean())
+
+            self.critic.optimizer.zero_grad()
+            critic_loss.backward()
+            self.critic.optimizer.step()
+
+            self._n_updates += 1
+            if self._n_updates % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                # Running statistics are copied, not averaged.
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+            if self._n_updates % self.particle_update_interval == 0:
+                self._update_particles(replay_data.observations)
+
+        self._record(critic_losses, q_means, entropies)
+
+    def soft_target(
+        self,
+        rewards: th.Tensor,
+        dones: th.Tensor,
+        next_observations: PyTorchObs,
+        discounts: float | th.Tensor,
+        noise: th.Tensor | None = None,
+    ) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)``
+        for one draw of the (target) particles, shared by the batch. With several critics, Q_target is
+        their minimum.
+
+        :param rewards: rewards, shape ``(B, 1)``
+        :param dones: episode-end flags (terminations only), shape ``(B, 1)``
+        :param next_observations: the next observations
+        :param discounts: gamma, or the per-sample discounts of n-step returns
+        :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
+        :return: the targets ``(B, 1)`` and the Q-values ``(B, N)`` they were made from
+        """
+        features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
+        actions, _ = self.particles.sample(target=self.use_target_particles, noise=noise)
+        next_q_values = self.critic_target.q_particles(features, actions).amin(dim=0)
+        next_values = soft_value(next_q_values, self.policy.ent_coef_tensor).unsqueeze(-1)
+        return rewards + (1 - dones) * discounts * next_values, next_q_values
+
+    def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
+        """
+        What the particle step ascends. ``"weighted"``: ``sum_s sum_i stopgrad(pi(a_i|s)) Q(s, a_i)`` with
+        ``a_i = clip(mu_i + sigma_i eps_i)``, whose gradients are eq. 7 (means) and eq. 8 (stds), summed
+        over the batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``, the plain gradient
+        of Q. The critic is held fixed: only the particles get gradients.
+
+        :param observations: a batch of observations
+        :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
+        :return: the objective, a scalar
+        """
+        with th.no_grad():
+            features = self.critic.extract_features(observations, self.critic.features_extractor)
+        actions, _ = self.particles.sample(noise=noise)
+        q_values = self.policy.particle_q_values(features, actions)
+        if self.particle_update == "naive":
+            return q_values.sum()
+        weights = th.softmax(q_values.detach() / self.policy.ent_coef_tensor, dim=-1)
+        return (weights * q_values).sum()
+
+    def _update_particles(self, observations: PyTorchObs) -> None:
+        """
+        One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip,
+        the projection of the means, the resampling of crowded particles and the target particle update.
+        """
+        if self.particle_update != "none":
+            self.particles.optimizer.zero_grad()
+            # Only the particles need gradients: the critic's weight gradients would be wasted work.
+            (-self.particle_objective(observations)).backward(inputs=list(self.particles.parameters()))
+            self.particles.optimizer.step()
+            self.particles.constrain_()
+
+        diagnostics = self.particles.diagnostics(self.d_min)
+        diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min)
+        self._particle_diagnostics = diagnostics
+        if self.particle_update != "none":
+            self.particles.update_targets_(self.tau)
+
+    def _record(self, critic_losses: list[th.Tensor], q_means: list[th.Tensor], entropies: list[th.Tensor]) -> None:
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", self.ent_coef)
+        if critic_losses:
+            stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(entropies)]).mean(dim=1).cpu()
+            self.logger.record("train/critic_loss", stats[0].item())
+            self.logger.record("train/q_mean", stats[1].item())
+            self.logger.record("train/policy_entropy", stats[2].item())
+        if self._particle_diagnostics:
+            diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
+            self.logger.record("train/particle_mean_distance", diagnostics["mean_distance"])
+            self.logger.record("train/particle_close_pairs", diagnostics["close_pairs"])
+            self.logger.record("train/n_resampled", diagnostics["n_resampled"])
+            self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
+
+    def _sample_action(
+        self,
+        learning_starts: int,
+        action_noise: ActionNoise | None = None,
+        n_envs: int = 1,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        if self.num_timesteps >= learning_starts:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        # Warm-up as in the authors' code: a uniformly picked particle's Gaussian, not a uniform action.
+        scaled_action = self.particles.sample_one(n_envs).cpu().numpy()
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def learn(
+        self: SelfSAP,
+        total_timesteps: int | float,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SAP",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSAP:
+        return super().learn(
+            total_timesteps=int(total_timesteps),
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "critic", "critic_target", "particles"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "critic.optimizer", "particles.optimizer"], []
+
+
+def _check_hyperparameters(
+    n_particles: int,
+    ent_coef: float,
+    d_min: float,
+    sigma_max: float,
+    particle_update_interval: int,
+    particle_update: str,
+    resampling: str,
+    n_critics: int,
+) -> None:
+    """Raise a ValueError that names the parameter for each value SAP cannot run with."""
+    for name, value in (
+        ("n_particles", n_particles),
+        ("particle_update_interval", particle_update_interval),
+        ("n_critics", n_critics),
+    ):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if isinstance(ent_coef, str) or not ent_coef > 0:
+        raise ValueError(f"ent_coef (alpha) must be a float > 0, got {ent_coef!r}")
+    if not d_min >= 0:
+        raise ValueError(f"d_min must be >= 0, got {d_min!r}")
+    if not sigma_max > 0:
+        raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
+    if particle_update not in PARTICLE_UPDATE_MODES:
+        raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
+    if resampling not in RESAMPLING_MODES:
+        raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
+
+
+def _check_action_space(action_space: spaces.Space | None) -> None:
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"SAP needs a continuous (Box) action space, got action_space={action_space}")
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")

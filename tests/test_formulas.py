@@ -1,0 +1,347 @@
+"""Each formula of sap-reference.md against a slow, obvious reference written here."""
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.envs import IdentityEnvBox
+from torch import nn
+
+from sb3_sap import SAP
+from sb3_sap.sap.particles import (
+    DPP_JITTER,
+    crowded_mask,
+    dpp_select,
+    project_to_box,
+    sequential_resample,
+)
+from sb3_sap.sap.policies import soft_value, softmax_entropy
+
+
+def make_model(**kwargs) -> SAP:
+    env = IdentityEnvBox(low=-2.0, high=2.0, ep_length=20)
+    defaults = dict(n_particles=7, learning_starts=0, batch_size=5, policy_kwargs=dict(net_arch=[16, 8]), seed=3)
+    defaults.update(kwargs)
+    return SAP("MlpPolicy", env, **defaults)
+
+
+def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
+    """Q_k(s, a) as a plain MLP on the concatenation [s; a], rebuilt from the split first layer."""
+    state_layer, action_layer, head = critic.state_layers[index], critic.action_layers[index], critic.heads[index]
+    joint = nn.Linear(state_layer.in_features + action_layer.in_features, state_layer.out_features)
+    with th.no_grad():
+        joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
+        joint.bias.copy_(state_layer.bias)
+    features = critic.extract_features(obs, critic.features_extractor)
+    return head(joint(th.cat([features, action], dim=-1))).squeeze(-1)
+
+
+# --- soft value and softmax policy ---------------------------------------------------------------
+
+
+def test_soft_value_matches_its_definition():
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(4, 9)) * 3
+    for alpha in (0.05, 0.5, 2.0):
+        expected = [alpha * math.log(sum(math.exp(v / alpha) for v in row)) for row in q]
+        got = soft_value(th.tensor(q), alpha)
+        np.testing.assert_allclose(got.numpy(), expected, rtol=1e-10)
+
+
+def test_soft_value_is_stable_at_tiny_alpha_and_large_q():
+    q = th.tensor([[1e4, 1e4 - 1.0, -1e4], [-1e4, -1e4, -1e4]], dtype=th.float32)
+    alpha = 1e-4
+    v = soft_value(q, alpha)
+    assert th.isfinite(v).all()
+    # With one maximum the soft value is the max; with three equal ones it is max + alpha * log 3.
+    np.testing.assert_allclose(v.numpy(), [1e4, -1e4 + alpha * math.log(3)], rtol=1e-6)
+
+
+def test_softmax_entropy_matches_its_definition():
+    q = th.tensor([[0.0, 1.0, 2.0], [5.0, 5.0, 5.0]])
+    alpha = 0.7
+    for row, got in zip(q, softmax_entropy(q, alpha), strict=True):
+        p = [math.exp(v / alpha) for v in row.tolist()]
+        p = [x / sum(p) for x in p]
+        assert got.item() == pytest.approx(-sum(x * math.log(x) for x in p), rel=1e-5)
+
+
+def test_soft_target_matches_reference():
+    model = make_model(n_critics=1, ent_coef=0.3)
+    model.learn(40)
+    data = model.replay_buffer.sample(6)
+    noise = th.randn(model.n_particles, 1)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+        particles = model.particles
+        expected = []
+        for b in range(6):
+            q = []
+            for i in range(model.n_particles):
+                action = th.clamp(particles.target_means[i] + particles.target_stds[i] * noise[i], -1, 1)
+                q.append(q_concat(model.critic_target, 0, data.next_observations[b : b + 1], action[None]).item())
+            v = 0.3 * math.log(sum(math.exp(x / 0.3) for x in q))
+            expected.append(data.rewards[b].item() + model.gamma * (1 - data.dones[b].item()) * v)
+    np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("use_target_particles", [True, False])
+def test_soft_target_uses_the_chosen_particle_set(use_target_particles):
+    model = make_model(use_target_particles=use_target_particles, n_critics=2, ent_coef=0.2)
+    model.learn(40)
+    with th.no_grad():
+        # Move the online particles away from their target copies, so the two choices differ.
+        model.particles.means.mul_(-0.5)
+    data = model.replay_buffer.sample(4)
+    noise = th.randn(model.n_particles, 1)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, 0.9, noise=noise)
+        p = model.particles
+        means, stds = (p.target_means, p.target_stds) if use_target_particles else (p.means, p.stds)
+        actions = th.clamp(means + stds * noise, -1, 1)
+        expected = []
+        for b in range(4):
+            q = [
+                min(q_concat(model.critic_target, k, data.next_observations[b : b + 1], a[None]).item() for k in range(2))
+                for a in actions
+            ]
+            v = 0.2 * math.log(sum(math.exp(x / 0.2) for x in q))
+            expected.append(data.rewards[b].item() + 0.9 * (1 - data.dones[b].item()) * v)
+    np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+def test_deterministic_predict_is_argmax_q_of_the_means():
+    model = make_model()
+    obs = np.linspace(-2, 2, 11, dtype=np.float32)[:, None]
+    actions, _ = model.predict(obs, deterministic=True)
+    means = model.particles.means.detach()
+    for o, a in zip(obs, actions, strict=True):
+        q = [q_concat(model.critic, 0, th.tensor(o)[None], m[None]).item() for m in means]
+        best = means[int(np.argmax(q))].item()
+        # predict() maps the scaled particle back to the env's [-2, 2] bounds.
+        assert a[0] == pytest.approx(2.0 * best, rel=1e-6)
+
+
+def test_stochastic_predict_samples_the_softmax_policy():
+    model = make_model(n_particles=4, ent_coef=0.05)
+    with th.no_grad():
+        model.particles.means.copy_(th.tensor([[-0.9], [-0.3], [0.2], [0.8]]))
+        # Zero stds make every particle a single action, so each action names its particle.
+        model.particles.stds.zero_()
+    obs = th.tensor([[0.5]])
+    q = th.tensor([q_concat(model.critic, 0, obs, m[None]).item() for m in model.particles.means.detach()])
+    probs = th.softmax(q / 0.05, dim=0).numpy()
+    n = 20_000
+    actions, _ = model.predict(np.full((n, 1), 0.5, dtype=np.float32), deterministic=False)
+    counts = np.array([(np.isclose(actions[:, 0], 2.0 * m)).sum() for m in (-0.9, -0.3, 0.2, 0.8)])
+    assert counts.sum() == n
+    # Four standard errors of a binomial proportion.
+    np.testing.assert_allclose(counts / n, probs, atol=4 * np.sqrt(0.25 / n))
+
+
+# --- particle gradients (eq. 7 and 8) -------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_critics", [1, 2])
+def test_weighted_particle_gradient_is_eq_7_and_8(n_critics):
+    model = make_model(n_critics=n_critics, ent_coef=0.4, n_particles=5)
+    model.learn(30)
+    obs = model.replay_buffer.sample(6).observations
+    p = model.particles
+    with th.no_grad():
+        p.means.mul_(0.5)  # keep every sampled action inside the clip
+    noise = th.randn(5, 1) * 0.5
+    p.zero_grad()
+    model.particle_objective(obs, noise=noise).backward()
+
+    # Reference 1: eq. 7/8 term by term, grad_a Q from autograd on the concatenated network.
+    grad_means = th.zeros_like(p.means)
+    grad_stds = th.zeros_like(p.stds)
+    for s in obs:
+        actions = (p.means + p.stds * noise).detach().requires_grad_(True)
+        q = th.stack([sum(q_concat(model.critic, k, s[None], a[None]) for k in range(n_critics)) / n_critics for a in actions])
+        pi = th.softmax(q.detach().squeeze(-1) / 0.4, dim=0)
+        (grad_a,) = th.autograd.grad(q.sum(), actions)
+        grad_means += pi[:, None] * grad_a
+        grad_stds += pi[:, None] * grad_a * noise
+    th.testing.assert_close(p.means.grad, grad_means, rtol=1e-4, atol=1e-6)
+    th.testing.assert_close(p.stds.grad, grad_stds, rtol=1e-4, atol=1e-6)
+
+    # Reference 2: autograd of the explicit objective sum_s V(s), V = alpha logsumexp(Q / alpha).
+    means = p.means.detach().clone().requires_grad_(True)
+    stds = p.stds.detach().clone().requires_grad_(True)
+    total = 0.0
+    for s in obs:
+        q = th.stack(
+            [
+                sum(q_concat(model.critic, k, s[None], a[None]) for k in range(n_critics)) / n_critics
+                for a in means + stds * noise
+            ]
+        )
+        total = total + 0.4 * th.logsumexp(q.squeeze(-1) / 0.4, dim=0)
+    total.backward()
+    th.testing.assert_close(p.means.grad, means.grad, rtol=1e-4, atol=1e-6)
+    th.testing.assert_close(p.stds.grad, stds.grad, rtol=1e-4, atol=1e-6)
+
+
+def test_naive_particle_gradient_is_the_plain_q_gradient():
+    model = make_model(particle_update="naive", n_particles=5)
+    model.learn(30)
+    obs = model.replay_buffer.sample(4).observations
+    p = model.particles
+    with th.no_grad():
+        p.means.mul_(0.5)
+    noise = th.randn(5, 1) * 0.5
+    p.zero_grad()
+    model.particle_objective(obs, noise=noise).backward()
+    expected = th.zeros_like(p.means)
+    for s in obs:
+        actions = (p.means + p.stds * noise).detach().requires_grad_(True)
+        (grad_a,) = th.autograd.grad(sum(q_concat(model.critic, 0, s[None], a[None]) for a in actions).sum(), actions)
+        expected += grad_a
+    th.testing.assert_close(p.means.grad, expected, rtol=1e-4, atol=1e-6)
+
+
+def test_particle_gradient_vanishes_where_the_clip_is_active():
+    model = make_model(n_particles=3)
+    p = model.particles
+    with th.no_grad():
+        p.means.copy_(th.tensor([[0.95], [0.0], [-0.95]]))
+        p.stds.fill_(0.1)
+    noise = th.tensor([[1.0], [1.0], [-1.0]])  # particles 0 and 2 land outside [-1, 1]
+    p.zero_grad()
+    model.particle_objective(th.zeros(4, 1), noise=noise).backward()
+    assert p.means.grad[0].item() == 0.0 and p.means.grad[2].item() == 0.0
+    assert p.means.grad[1].item() != 0.0
+
+
+def test_particle_step_leaves_the_critic_alone():
+    model = make_model(particle_update_interval=1)
+    model.learn(20)
+    before = [w.detach().clone() for w in model.critic.parameters()]
+    model.critic.optimizer.zero_grad()
+    model._update_particles(model.replay_buffer.sample(5).observations)
+    assert all(w.grad is None or not w.grad.any() for w in model.critic.parameters())
+    assert all(th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+
+
+# --- projection and resampling ---------------------------------------------------------------------
+
+
+def test_projection_rescales_by_the_infinity_norm():
+    rng = np.random.default_rng(1)
+    means = rng.uniform(-2.5, 2.5, size=(50, 3))
+    means[0] = 0.0
+    expected = []
+    for row in means:
+        norm = max(abs(x) for x in row)
+        expected.append([x / norm for x in row] if norm > 1 else list(row))
+    got = project_to_box(th.tensor(means))
+    np.testing.assert_allclose(got.numpy(), expected, rtol=1e-12)
+    # Direction is kept, unlike a clip.
+    assert project_to_box(th.tensor([[2.0, 1.0]])).tolist() == [[1.0, 0.5]]
+
+
+def reference_sweep(means: np.ndarray, candidates: np.ndarray, d_min: float) -> tuple[np.ndarray, list[bool]]:
+    means = means.copy()
+    moved = []
+    for i in range(len(means)):
+        close = any(np.linalg.norm(means[i] - means[j]) < d_min for j in range(len(means)) if j != i)
+        if close:
+            means[i] = candidates[i]
+        moved.append(close)
+    return means, moved
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_random_resampling_matches_the_sweep(seed):
+    rng = np.random.default_rng(seed)
+    means = rng.uniform(-1, 1, size=(30, 2))
+    candidates = rng.uniform(-1, 1, size=(30, 2))
+    expected_means, expected_mask = reference_sweep(means, candidates, 0.25)
+    got_means, got_mask = sequential_resample(th.tensor(means), th.tensor(candidates), 0.25)
+    assert got_mask.tolist() == expected_mask
+    assert any(expected_mask) and not all(expected_mask)
+    np.testing.assert_array_equal(got_means.numpy(), expected_means)
+
+
+def test_resample_random_moves_one_of_each_close_pair_and_overwrites_targets():
+    model = make_model(n_particles=4, sigma_max=0.2)
+    p = model.particles
+    start = th.tensor([[0.5], [0.52], [-0.5], [-0.9]])
+    with th.no_grad():
+        p.means.copy_(start)
+        p.target_means.fill_(0.0)
+        p.target_stds.fill_(0.05)
+    th.manual_seed(0)
+    n = p.resample_("random", d_min=0.1).item()
+    moved = (p.means != start).squeeze(-1).tolist()
+    # The first of the close pair moves; once it has moved, the second is no longer crowded.
+    assert n == 1 and moved == [True, False, False, False]
+    assert p.target_means[0].item() == p.means[0].item() and p.target_stds[0].item() == p.stds[0].item()
+    assert 0.0 <= p.stds[0].item() <= 0.2
+    assert p.target_means[1:].eq(0.0).all() and p.target_stds[1:].eq(0.05).all()
+
+
+def test_crowded_mask_drops_one_of_each_pair():
+    means = th.tensor([[0.0], [0.05], [0.5], [0.52], [0.54], [-0.8]])
+    dropped: list[bool] = []
+    for i in range(len(means)):
+        kept_others = [j for j in range(len(means)) if j != i and not (j < i and dropped[j])]
+        dropped.append(any(abs(means[i] - means[j]).item() < 0.1 for j in kept_others))
+    assert dropped == [True, False, True, True, False, False]
+    assert crowded_mask(means, 0.1).tolist() == dropped
+
+
+def test_dpp_select_matches_brute_force_determinants():
+    rng = np.random.default_rng(4)
+    kept = rng.uniform(-1, 1, size=(6, 2))
+    candidates = rng.uniform(-1, 1, size=(40, 2))
+    bandwidth = 0.5  # wide enough that the choice is not a tie
+
+    def log_det(points):
+        sq = ((points[:, None, :] - points[None, :, :]) ** 2).sum(-1)
+        return np.linalg.slogdet(np.exp(-sq / bandwidth**2) + DPP_JITTER * np.eye(len(points)))[1]
+
+    chosen, available, expected = kept, list(range(40)), []
+    for _ in range(3):
+        scores = [log_det(np.vstack([chosen, candidates[j]])) for j in available]
+        best = available[int(np.argmax(scores))]
+        expected.append(best)
+        available.remove(best)
+        chosen = np.vstack([chosen, candidates[best]])
+    got = dpp_select(th.tensor(kept), th.tensor(candidates), 3, bandwidth=bandwidth)
+    assert got.tolist() == expected
+
+
+def test_resample_dpp_spreads_the_crowded_particles():
+    model = make_model(n_particles=5, resampling="dpp")
+    p = model.particles
+    with th.no_grad():
+        p.means.copy_(th.tensor([[0.1], [0.11], [0.12], [-0.6], [0.7]]))
+    n = p.resample_("dpp", d_min=0.05).item()
+    assert n == 2
+    assert p.means[[2, 3, 4]].squeeze(-1).tolist() == pytest.approx([0.12, -0.6, 0.7])
+    assert (p.means.abs() <= 1).all()
+
+
+# --- factorised Q ------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_critics", [1, 3])
+def test_factorised_q_is_the_concatenated_q(n_critics):
+    model = make_model(n_critics=n_critics, n_particles=9)
+    obs = th.randn(13, 1)
+    particles = th.rand(9, 1) * 2 - 1
+    features = model.critic.extract_features(obs, model.critic.features_extractor)
+    got = model.critic.q_particles(features, particles)
+    assert got.shape == (n_critics, 13, 9)
+    for k, b, i in itertools.product(range(n_critics), range(13), range(9)):
+        expected = q_concat(model.critic, k, obs[b : b + 1], particles[i : i + 1]).item()
+        assert got[k, b, i].item() == pytest.approx(expected, rel=1e-5, abs=1e-6)
+    # forward() on (s, a) pairs is the same function too.
+    pairs = model.critic(obs, particles[:1].expand(13, 1))
+    for k in range(n_critics):
+        th.testing.assert_close(pairs[k].squeeze(-1), got[k, :, 0], rtol=1e-5, atol=1e-6)

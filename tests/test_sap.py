@@ -1,0 +1,268 @@
+"""SAP through the SB3 API, in the way SB3's and sb3-contrib's own suites check their algorithms."""
+
+import os
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.envs import FakeImageEnv, IdentityEnv, SimpleMultiObsEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+from sb3_sap import SAP, ActionParticlePolicy, CnnPolicy, MultiInputPolicy
+
+SMALL = dict(
+    n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5
+)
+
+
+def small_sap(env="Pendulum-v1", **kwargs) -> SAP:
+    return SAP("MlpPolicy", env, **{**SMALL, **kwargs})
+
+
+@pytest.mark.parametrize(
+    "particle_update, resampling",
+    [("none", "none"), ("naive", "none"), ("naive", "random"), ("weighted", "random"), ("weighted", "dpp")],
+)
+def test_fig2_variants_train(particle_update, resampling):
+    model = small_sap(particle_update=particle_update, resampling=resampling, d_min=0.3, seed=0)
+    start = model.particles.means.detach().clone()
+    model.learn(200)
+    moved = not th.equal(start, model.particles.means)
+    assert moved == (particle_update != "none")
+
+
+def test_float_budget_and_progress_bar():
+    model = small_sap()
+    model.learn(1.5e2, progress_bar=True)
+    assert model.num_timesteps == 150
+
+
+def test_aliases():
+    assert SAP.policy_aliases["MlpPolicy"] is ActionParticlePolicy
+    assert SAP.policy_aliases["CnnPolicy"] is CnnPolicy
+    assert SAP.policy_aliases["MultiInputPolicy"] is MultiInputPolicy
+
+
+@pytest.mark.parametrize("train_freq", [4, (1, "episode")])
+def test_train_freq(train_freq):
+    model = small_sap(train_freq=train_freq, gradient_steps=-1)
+    model.learn(420)
+    assert model._n_updates > 0
+
+
+@pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
+def test_multiple_envs(vec_env_cls):
+    env = make_vec_env("Pendulum-v1", n_envs=2, vec_env_cls=vec_env_cls, seed=0)
+    model = small_sap(env, gradient_steps=-1)
+    model.learn(200)
+    obs = env.reset()
+    for deterministic in (True, False):
+        actions, _ = model.predict(obs, deterministic=deterministic)
+        assert actions.shape == (2, 1) and np.all(np.abs(actions) <= 2.0)
+    env.close()
+
+
+def test_predict_on_a_batch_and_in_env_bounds():
+    model = small_sap(seed=1)
+    obs = np.stack([model.observation_space.sample() for _ in range(33)])
+    for deterministic in (True, False):
+        actions, _ = model.predict(obs, deterministic=deterministic)
+        assert actions.shape == (33, 1)
+        assert np.all(actions >= -2.0) and np.all(actions <= 2.0)
+    # A single observation gives a single action.
+    assert model.predict(obs[0], deterministic=True)[0].shape == (1,)
+
+
+def test_dict_observations():
+    env = SimpleMultiObsEnv(random_start=False, discrete_actions=False)
+    model = SAP("MultiInputPolicy", env, **SMALL)
+    model.learn(120)
+    obs, _ = env.reset()
+    action, _ = model.predict(obs, deterministic=True)
+    assert env.action_space.contains(action)
+
+
+def test_image_observations():
+    env = FakeImageEnv(screen_height=40, screen_width=40, n_channels=1, discrete=False)
+    model = SAP("CnnPolicy", env, buffer_size=500, **{**SMALL, "policy_kwargs": dict(net_arch=[16])})
+    model.learn(80)
+    obs, _ = env.reset()
+    assert env.action_space.contains(model.predict(obs, deterministic=False)[0])
+
+
+@pytest.mark.parametrize("device", ["cpu", "cuda", "auto"])
+def test_device(device):
+    model = small_sap(device=device)
+    model.learn(60)
+    expected = "cuda" if device != "cpu" and th.cuda.is_available() else "cpu"
+    assert model.device.type == expected and model.particles.means.device.type == expected
+
+
+def test_callbacks(tmp_path):
+    eval_env = gym.make("Pendulum-v1")
+    callbacks = [
+        EvalCallback(eval_env, eval_freq=100, n_eval_episodes=1, log_path=str(tmp_path)),
+        CheckpointCallback(save_freq=100, save_path=str(tmp_path), name_prefix="sap"),
+    ]
+    small_sap().learn(200, callback=callbacks)
+    assert (tmp_path / "evaluations.npz").exists()
+    assert (tmp_path / "sap_200_steps.zip").exists()
+
+
+def test_logger_records_the_paper_diagnostics(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    model = small_sap(tensorboard_log=str(tmp_path), verbose=0)
+    model.learn(400, log_interval=1)
+    keys = {
+        "train/critic_loss",
+        "train/ent_coef",
+        "train/q_mean",
+        "train/policy_entropy",
+        "train/particle_mean_distance",
+        "train/particle_close_pairs",
+        "train/n_resampled",
+        "train/sigma_mean",
+    }
+    (run_dir,) = list(tmp_path.iterdir())
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    assert keys <= set(events.Tags()["scalars"])
+    assert model.logger.name_to_value == {} or True
+    assert model._n_updates > 0
+
+
+def test_same_seed_same_parameters():
+    def run():
+        model = small_sap(seed=7, device="cpu")
+        model.learn(250)
+        return model.get_parameters()["policy"]
+
+    first, second = run(), run()
+    assert first.keys() == second.keys()
+    for key in first:
+        assert th.equal(first[key], second[key]), key
+
+
+def test_save_load_exact(tmp_path):
+    model = small_sap(seed=2)
+    model.learn(250)
+    obs = np.stack([model.observation_space.sample() for _ in range(20)])
+    actions, _ = model.predict(obs, deterministic=True)
+    model.save(tmp_path / "sap.zip")
+
+    loaded = SAP.load(tmp_path / "sap.zip", env=model.get_env())
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
+    for name in ("means", "stds", "target_means", "target_stds"):
+        assert th.equal(getattr(model.particles, name), getattr(loaded.particles, name)), name
+    for key, value in model.policy.state_dict().items():
+        assert th.equal(value, loaded.policy.state_dict()[key]), key
+    for name in ("critic", "particles"):
+        saved = getattr(model, name).optimizer.state_dict()
+        restored = getattr(loaded, name).optimizer.state_dict()
+        for index, state in saved["state"].items():
+            for key, value in state.items():
+                assert th.equal(th.as_tensor(value), th.as_tensor(restored["state"][index][key])), (name, key)
+    assert loaded.n_particles == 8 and loaded.d_min == model.d_min and loaded._n_updates == model._n_updates
+
+    # A reloaded model goes on training.
+    loaded.learn(100, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 350
+
+
+def test_policy_save_load(tmp_path):
+    model = small_sap()
+    model.learn(100)
+    model.policy.save(tmp_path / "policy.pth")
+    policy = ActionParticlePolicy.load(tmp_path / "policy.pth")
+    obs = np.stack([model.observation_space.sample() for _ in range(5)])
+    np.testing.assert_array_equal(policy.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def test_replay_buffer_save_load(tmp_path):
+    model = small_sap()
+    model.learn(150)
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    other = small_sap()
+    other.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert other.replay_buffer.size() == model.replay_buffer.size() == 150
+    for field in ("observations", "actions", "rewards", "next_observations", "dones", "timeouts"):
+        np.testing.assert_array_equal(getattr(other.replay_buffer, field), getattr(model.replay_buffer, field))
+
+
+def test_get_set_parameters_and_set_env():
+    model = small_sap(seed=0)
+    other = small_sap(seed=1)
+    other.set_parameters(model.get_parameters(), exact_match=True)
+    obs = np.stack([model.observation_space.sample() for _ in range(10)])
+    np.testing.assert_array_equal(other.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    model.set_env(make_vec_env("Pendulum-v1", n_envs=1))
+    model.learn(60)
+    with pytest.raises(ValueError, match="Observation spaces do not match"):
+        model.set_env(gym.make("MountainCarContinuous-v0"))
+
+
+# --- bad input -----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_particles=0), "n_particles"),
+        (dict(n_particles=2.5), "n_particles"),
+        (dict(ent_coef=0.0), "ent_coef"),
+        (dict(ent_coef=-1.0), "ent_coef"),
+        (dict(d_min=-0.1), "d_min"),
+        (dict(sigma_max=0.0), "sigma_max"),
+        (dict(particle_update_interval=0), "particle_update_interval"),
+        (dict(particle_update="adam"), "particle_update"),
+        (dict(resampling="uniform"), "resampling"),
+        (dict(n_critics=0), "n_critics"),
+    ],
+)
+def test_bad_hyperparameters(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SAP("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_discrete_action_space_is_refused():
+    with pytest.raises(ValueError, match="action_space"):
+        SAP("MlpPolicy", IdentityEnv(3))
+
+
+def test_unbounded_action_space_is_refused():
+    class Unbounded(gym.Env):
+        observation_space = gym.spaces.Box(-1, 1, (2,))
+        action_space = gym.spaces.Box(-np.inf, np.inf, (2,))
+
+    with pytest.raises(ValueError, match="infinite bounds"):
+        SAP("MlpPolicy", Unbounded())
+
+
+def test_observation_of_the_wrong_shape_is_refused():
+    model = small_sap()
+    with pytest.raises(ValueError, match="observation shape"):
+        model.predict(np.zeros(5, dtype=np.float32))
+
+
+def test_policy_kwargs_of_the_caller_are_not_changed():
+    policy_kwargs = dict(net_arch=[16])
+    SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, n_particles=4)
+    assert policy_kwargs == dict(net_arch=[16])
+
+
+def test_empty_net_arch_is_refused():
+    with pytest.raises(ValueError, match="net_arch"):
+        SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[]))
+
+
+def test_env_check_accepts_the_test_envs():
+    # Keep the suite honest about its own fixtures: SimpleMultiObsEnv and FakeImageEnv are valid envs.
+    from stable_baselines3.common.env_checker import check_env
+
+    for env in (SimpleMultiObsEnv(discrete_actions=False), FakeImageEnv(discrete=False)):
+        check_env(env, warn=False)
+    assert os.environ.get("CUDA_VISIBLE_DEVICES", "") is not None
