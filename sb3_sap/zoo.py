@@ -1,0 +1,94 @@
+"""rl-zoo3 integration: SAP in ``ALGOS``, its default ``sap.yml``, and an optuna sampler.
+
+rl-zoo3 has no plugin mechanism, so :func:`register` fills in its module-level tables. It runs by itself
+when ``rl_zoo3`` is imported (see ``sb3_sap_zoo_hook``); calling it again changes nothing.
+"""
+
+import inspect
+from typing import Any
+
+import optuna
+from torch import nn
+
+from sb3_sap.hyperparams import HYPERPARAMS_PATH
+from sb3_sap.sap.sap import SAP
+
+NET_ARCH = {
+    "small": [64, 64],
+    "medium": [256, 256],
+    "big": [400, 300],
+    "paper": [400, 300, 300],
+}
+
+
+def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
+    """
+    Optuna sampler for SAP: the entropy coefficient, the particle set (``n_particles``, ``d_min``,
+    ``sigma_max``, ``particle_update_interval``), both learning rates, ``batch_size``, ``tau``, ``gamma``
+    and the Q network size. The ranges bracket the paper's and the authors' values.
+
+    :param trial: the optuna trial
+    :param n_actions: action dimension (unused, part of rl-zoo3's sampler signature)
+    :param n_envs: number of environments (unused)
+    :param additional_args: rl-zoo3's extra arguments (unused)
+    :return: keyword arguments of :class:`sb3_sap.SAP`
+    """
+    sampled = {
+        "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
+        "learning_rate": trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True),
+        "particle_learning_rate": trial.suggest_float("particle_learning_rate", 1e-4, 1e-1, log=True),
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 9),
+        "tau": trial.suggest_float("tau", 0.0005, 0.05, log=True),
+        "ent_coef": trial.suggest_float("ent_coef", 1e-3, 1.0, log=True),
+        "n_particles_pow": trial.suggest_int("n_particles_pow", 3, 7),
+        "d_min": trial.suggest_float("d_min", 0.0, 0.5),
+        "sigma_max": trial.suggest_float("sigma_max", 0.01, 0.5, log=True),
+        "particle_update_interval": trial.suggest_categorical("particle_update_interval", [1, 5, 10, 50, 100, 200]),
+        "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
+    }
+    trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
+    trial.set_user_attr("batch_size", 2 ** sampled["batch_size_pow"])
+    trial.set_user_attr("n_particles", 2 ** sampled["n_particles_pow"])
+    return convert_sap_params(sampled)
+
+
+def convert_sap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn the raw values of :func:`sample_sap_params` (as an optuna study stores them) into SAP's
+    keyword arguments; rl-zoo3 calls it for ``--trial-id`` and for its best-trial report.
+
+    :param sampled_params: the trial's parameters
+    :return: keyword arguments of :class:`sb3_sap.SAP`
+    """
+    hyperparams = dict(sampled_params)
+    hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
+    hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
+    hyperparams["n_particles"] = 2 ** hyperparams.pop("n_particles_pow")
+    hyperparams["policy_kwargs"] = dict(net_arch=NET_ARCH[hyperparams.pop("net_arch")], activation_fn=nn.ReLU)
+    return hyperparams
+
+
+def register() -> None:
+    """Add SAP to rl-zoo3: ``ALGOS["sap"]``, the default ``--conf-file`` for ``--algo sap`` and the samplers."""
+    from rl_zoo3 import exp_manager, hyperparams_opt, utils
+
+    utils.ALGOS["sap"] = SAP
+    hyperparams_opt.HYPERPARAMS_SAMPLER["sap"] = sample_sap_params
+    hyperparams_opt.HYPERPARAMS_CONVERTER["sap"] = convert_sap_params
+
+    manager_cls = exp_manager.ExperimentManager
+    if getattr(manager_cls.__init__, "_sb3_sap", False):
+        return
+    original_init = manager_cls.__init__
+
+    signature = inspect.signature(original_init)
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        original_init(self, *args, **kwargs)
+        # rl-zoo3 looks for hyperparams/<algo>.yml inside its own package; ours ships with sb3-sap.
+        given = signature.bind(self, *args, **kwargs).arguments
+        if given.get("algo") == "sap" and given.get("config") is None:
+            self.config = str(HYPERPARAMS_PATH)
+
+    __init__._sb3_sap = True  # type: ignore[attr-defined]
+    manager_cls.__init__ = __init__  # type: ignore[method-assign]
