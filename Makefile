@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # A CPU build of PyTorch; installed first, so that the package's torch>=2.3 pulls nothing more.
 TORCH ?= torch==2.13.0
 
-.PHONY: venv install train test lint clean
+.PHONY: venv install train test test-wheel lint clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,5 +29,18 @@ lint: venv
 test: lint
 	$(BIN)/python -m pytest -n 2 tests
 
+# Build a wheel, install it (not the source tree) in its own venv, and run the rl-zoo3 tests against it.
+WHEEL_VENV ?= .venv-wheel
+test-wheel:
+	rm -rf dist $(WHEEL_VENV)
+	$(PYTHON) -m venv $(WHEEL_VENV)
+	$(WHEEL_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(WHEEL_VENV)/bin/python -m pip install --quiet $(TORCH)
+	$(WHEEL_VENV)/bin/python -m pip wheel --quiet --no-deps --wheel-dir dist .
+	$(WHEEL_VENV)/bin/python -m pip install --quiet "$$(ls dist/sb3_sap-*.whl)[tests]"
+	cd dist && $(abspath $(WHEEL_VENV))/bin/python -c "import sb3_sap, sys; assert 'site-packages' in sb3_sap.__file__, sb3_sap.__file__"
+	$(WHEEL_VENV)/bin/pytest -p no:cacheprovider tests/test_zoo.py
+	rm -rf dist build
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(WHEEL_VENV) dist build *.egg-info

@@ -1,18 +1,92 @@
-# SAP hyperparameters in rl-zoo3's format. Where each value comes from is said beside it:
-# "paper" (Kang, Lee and Oh, IROS 2019), "authors" (their scripts), or a tuning run with its command.
+# SAP hyperparameters in rl-zoo3's format, loaded by `python -m rl_zoo3.train --algo sap` without
+# --conf-file. Where each value comes from is said beside it:
+#   paper   - Kang, Lee and Oh, IROS 2019
+#   authors - their code and scripts (rllab-snu/soft_action_particle_method)
+#   zoo     - rl-zoo3's sac.yml for the same task (budget, warm-up)
+#   tuned   - a tuning run, with its command
+# SAP's own defaults are the paper's and the authors' values; entries repeat them where the authors
+# ran the task, so that the file reads on its own.
+# d_min is a Euclidean distance here (paper, eq. 9). The authors compare the squared distance with
+# their min_d, so their min_d 0.3 is d_min sqrt(0.3) = 0.548 and their 0.1 is sqrt(0.1) = 0.316.
+# The authors' "3-layer" Q feeds the action into its second layer; an MLP on (s, a) of 400-300-300 is
+# the network the paper's text and Table I describe. Their "2-layer" Q is matched by 400-300.
 
-# Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps:
-# -144, -147, -182), with `python benchmarks/pendulum_check.py`. tests/test_learning.py trains with
-# exactly these values and asserts a mean return of at least -300.
+default:
+  n_timesteps: !!float 1e6          # authors: 1M steps
+  policy: 'MlpPolicy'
+  learning_starts: 10000            # authors
+  batch_size: 100                   # authors
+  learning_rate: !!float 1e-4       # authors (Q)
+  particle_learning_rate: !!float 1e-2  # authors (means and stds)
+  tau: 0.001                        # paper and authors
+  gamma: 0.99                       # authors
+  n_particles: 128                  # paper Table I; authors' grid {128, 64, 16}
+  ent_coef: 0.1                     # authors' middle value of {0.5, 0.1, 0.01}
+  d_min: 0.548                      # authors' min_d 0.3 (squared distance)
+  sigma_max: 0.1                    # authors: bound / 10
+  particle_update_interval: 100     # paper and authors: c = 100
+  resampling: 'random'              # authors (HalfCheetah, Ant)
+  policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper
+
+# Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps),
+# `python benchmarks/pendulum_check.py` (benchmarks/results/pendulum.md). tests/test_learning.py trains
+# with exactly these values and asserts a mean return of at least -300.
 Pendulum-v1:
   n_timesteps: 10000
   policy: 'MlpPolicy'
-  learning_rate: !!float 1e-3      # tuned: the authors' 1e-4 is too slow for a 10k budget
-  learning_starts: 1000            # tuned
-  batch_size: 256                  # tuned
-  tau: 0.01                        # tuned
-  n_particles: 16                  # tuned: a 1-D action needs few particles
-  ent_coef: 0.1                    # authors' grid {0.5, 0.1, 0.01}
-  d_min: 0.05                      # tuned: 16 means on [-1, 1] are about 0.13 apart
-  particle_update_interval: 10     # tuned
+  learning_rate: !!float 1e-3       # tuned: the authors' 1e-4 is too slow for a 10k budget
+  learning_starts: 1000             # tuned
+  batch_size: 256                   # tuned
+  tau: 0.01                         # tuned
+  n_particles: 16                   # tuned: a 1-D action needs few particles
+  ent_coef: 0.1                     # authors' grid {0.5, 0.1, 0.01}
+  d_min: 0.05                       # tuned: 16 means on [-1, 1] are about 0.13 apart
+  particle_update_interval: 10      # tuned
   policy_kwargs: "dict(net_arch=[64, 64])"
+
+# HalfCheetah: authors' script (N in {128, 64, 16}, min_d 0.3, alpha in {0.5, 0.1, 0.01}, 3-layer Q,
+# random resampling, seeds 0-40). N = 128 is the paper's Table I; the paper does not say which alpha of
+# the grid won for it, so this takes the grid's middle.
+HalfCheetah-v4: &halfcheetah
+  n_timesteps: !!float 1e6          # authors, zoo
+  policy: 'MlpPolicy'
+  learning_starts: 10000            # authors, zoo
+  batch_size: 100                   # authors
+  learning_rate: !!float 1e-4       # authors
+  particle_learning_rate: !!float 1e-2  # authors
+  tau: 0.001                        # paper and authors
+  gamma: 0.99                       # authors
+  n_particles: 128                  # authors' grid, paper Table I
+  ent_coef: 0.1                     # authors' grid {0.5, 0.1, 0.01}
+  d_min: 0.548                      # authors' min_d 0.3
+  sigma_max: 0.1                    # authors
+  particle_update_interval: 100     # paper and authors
+  resampling: 'random'              # authors
+  policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper; authors' 3-layer Q
+
+# Ant: the authors ran the HalfCheetah grid.
+Ant-v4:
+  <<: *halfcheetah
+
+# Hopper: authors' script (N 64, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
+Hopper-v4: &hopper
+  <<: *halfcheetah
+  n_particles: 64                   # authors
+  ent_coef: 0.2                     # authors' grid {0.5, 0.2, 0.1}, its middle
+  d_min: 0.316                      # authors' min_d 0.1
+  resampling: 'dpp'                 # authors
+  policy_kwargs: "dict(net_arch=[400, 300])"  # authors' 2-layer Q
+
+# Swimmer: authors' script (N 32, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
+# gamma stays the authors' 0.99; rl-zoo3 uses 0.999 for SAC and TQC on Swimmer.
+Swimmer-v4:
+  <<: *hopper
+  n_particles: 32                   # authors
+
+# Walker2d and Humanoid: not run by the authors; the HalfCheetah settings, with zoo's budgets.
+Walker2d-v4:
+  <<: *halfcheetah
+
+Humanoid-v4:
+  <<: *halfcheetah
+  n_timesteps: !!float 2e6          # zoo

@@ -266,3 +266,18 @@ def test_env_check_accepts_the_test_envs():
     for env in (SimpleMultiObsEnv(discrete_actions=False), FakeImageEnv(discrete=False)):
         check_env(env, warn=False)
     assert os.environ.get("CUDA_VISIBLE_DEVICES", "") is not None
+
+
+def test_a_model_loaded_without_env_defers_its_replay_buffer(tmp_path):
+    model = small_sap(buffer_size=5000)
+    model.learn(100)
+    model.save(tmp_path / "sap.zip")
+    loaded = SAP.load(tmp_path / "sap.zip")
+    # Acting needs no replay buffer: only a one-slot placeholder is allocated.
+    assert loaded.replay_buffer.buffer_size == 1 and loaded.buffer_size == 5000
+    loaded.predict(np.zeros(3, dtype=np.float32), deterministic=True)
+    loaded.set_env(make_vec_env("Pendulum-v1"))
+    loaded.learn(60)
+    assert loaded.replay_buffer.buffer_size == 5000 and loaded.replay_buffer.size() == 60
+    # With an env at load time the buffer is built at once, as SB3 does.
+    assert SAP.load(tmp_path / "sap.zip", env=make_vec_env("Pendulum-v1")).replay_buffer.buffer_size == 5000

@@ -1,16 +1,20 @@
 """Soft Action Particle (SAP, Kang, Lee and Oh, IROS 2019) as an SB3 off-policy algorithm."""
 
+import io
+import pathlib
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
 from sb3_sap.sap.critic import ParticleCritic
@@ -55,7 +59,8 @@ class SAP(OffPolicyAlgorithm):
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
         (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle)
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). The authors'
-        code compares the squared distance with its ``min_d``, so their 0.3 is ``sqrt(0.3) = 0.548`` here
+        code compares the squared distance with its ``min_d``; the default is their HalfCheetah value 0.3
+        in those terms, ``sqrt(0.3) = 0.548``
     :param sigma_max: upper bound of every particle std in the scaled action space (code: bound / 10)
     :param particle_update_interval: gradient steps between particle updates, the paper's c (100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
@@ -107,7 +112,7 @@ class SAP(OffPolicyAlgorithm):
         n_steps: int = 1,
         n_particles: int = 128,
         ent_coef: float = 0.1,
-        d_min: float = 0.3,
+        d_min: float = 0.548,
         sigma_max: float = 0.1,
         particle_update_interval: int = 100,
         particle_update: str = "weighted",
@@ -191,7 +196,16 @@ class SAP(OffPolicyAlgorithm):
             "n_critics": self.n_critics,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
-        super()._setup_model()
+        # A model loaded without an env can only act (rl-zoo3's enjoy, a deployed controller): it gets a
+        # one-slot placeholder and its full replay buffer when it first needs one.
+        self._replay_buffer_deferred = self.env is None and self.replay_buffer is None
+        buffer_size = self.buffer_size
+        if self._replay_buffer_deferred:
+            self.buffer_size = 1
+        try:
+            super()._setup_model()
+        finally:
+            self.buffer_size = buffer_size
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
@@ -352,8 +366,40 @@ class SAP(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
+    def _materialize_replay_buffer(self) -> None:
+        """Replace the placeholder of a model loaded without an env by a replay buffer of ``buffer_size``."""
+        if not self._replay_buffer_deferred:
+            return
+        replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
+        if issubclass(self.replay_buffer_class, HerReplayBuffer):  # type: ignore[arg-type]
+            replay_buffer_kwargs["env"] = self.env
+        self.replay_buffer = self.replay_buffer_class(  # type: ignore[misc]
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.n_envs,
+            optimize_memory_usage=self.optimize_memory_usage,
+            **replay_buffer_kwargs,
+        )
+        self._replay_buffer_deferred = False
+
+    def _setup_learn(self, *args: Any, **kwargs: Any) -> tuple[int, BaseCallback]:
+        self._materialize_replay_buffer()
+        return super()._setup_learn(*args, **kwargs)
+
+    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
+        self._materialize_replay_buffer()
+        super().save_replay_buffer(path)
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        super().load_replay_buffer(path, truncate_last_traj)
+        self._replay_buffer_deferred = False
+
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "critic", "critic_target", "particles"]
+        # Aliases and state that _setup_model derives again on load.
+        derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
+        return [*super()._excluded_save_params(), *derived, "_particle_diagnostics", "_replay_buffer_deferred"]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "critic.optimizer", "particles.optimizer"], []

@@ -1,0 +1,97 @@
+"""rl-zoo3 runs SAP unmodified: each command in a subprocess, on a tiny budget, in a temporary folder."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import optuna
+import pytest
+import yaml
+
+from sb3_sap import SAP
+
+pytest.importorskip("rl_zoo3")
+
+TINY = ["--env", "Pendulum-v1", "-n", "300", "--seed", "0", "-params", "learning_starts:100", "--eval-freq", "150"]
+
+
+def run(args: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
+    result = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, f"{' '.join(args)} failed:\n{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    return result
+
+
+def saved_config(run_dir: Path) -> dict:
+    # rl-zoo3 writes config.yml as a list of [key, value] pairs.
+    return dict(yaml.load((run_dir / "Pendulum-v1" / "config.yml").read_text(), Loader=yaml.UnsafeLoader))
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> Path:
+    """One `python -m rl_zoo3.train --algo sap` run that the enjoy and plot tests read."""
+    folder = tmp_path_factory.mktemp("zoo")
+    run([sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", *TINY, "-f", "logs"], cwd=folder)
+    return folder
+
+
+def test_train_uses_the_package_hyperparameters(trained):
+    run_dir = trained / "logs" / "sap" / "Pendulum-v1_1"
+    model = SAP.load(run_dir / "Pendulum-v1.zip")
+    # sap.yml's Pendulum-v1 entry, found without --conf-file.
+    assert model.n_particles == 16 and model.d_min == 0.05 and model.num_timesteps == 300
+    assert saved_config(run_dir)["n_particles"] == 16
+    assert (run_dir / "evaluations.npz").exists()
+
+
+def test_rl_zoo3_cli_and_conf_file(tmp_path):
+    conf = tmp_path / "mine.yml"
+    conf.write_text(yaml.safe_dump({"Pendulum-v1": {"policy": "MlpPolicy", "n_timesteps": 200, "n_particles": 4}}))
+    # The console script of the environment that runs the tests, whether or not it is activated.
+    rl_zoo3_script = str(Path(sys.executable).parent / "rl_zoo3")
+    run([rl_zoo3_script, "train", "--algo", "sap", *TINY, "-f", "logs", "--conf-file", str(conf)], cwd=tmp_path)
+    model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.n_particles == 4
+
+
+def test_enjoy_runs_a_trained_agent(trained):
+    enjoy = [sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "sap", "--env", "Pendulum-v1"]
+    result = run([*enjoy, "-f", "logs", "--no-render", "-n", "50"], cwd=trained)
+    assert "Loading" in result.stdout
+
+
+def test_optimize_with_a_shared_sqlite_study(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'study.db'}"
+    args = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", "--env", "Pendulum-v1", "-n", "200", "-optimize"]
+    args += ["--n-trials", "2", "--n-evaluations", "1", "--eval-episodes", "1", "--sampler", "random", "--pruner", "none"]
+    args += ["--storage", storage, "--study-name", "sap-test", "--no-optim-plots", "-f", "logs"]
+    run(args, cwd=tmp_path)
+    # A second process (another machine, with an RDB URL) joins the same study.
+    run(args, cwd=tmp_path)
+    study = optuna.load_study(study_name="sap-test", storage=storage)
+    finished = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(finished) == 4
+    assert {"ent_coef", "n_particles_pow", "d_min", "sigma_max", "particle_update_interval", "net_arch"} <= set(
+        finished[0].params
+    )
+
+
+def test_plot_train_and_all_plots(trained):
+    figure = trained / "train.png"
+    plot = (
+        "import sys, matplotlib.pyplot as plt; path = sys.argv[1];"
+        "plt.show = lambda *a, **k: plt.savefig(path); sys.argv = ['plot_train', *sys.argv[2:]];"
+        "from rl_zoo3.plots.plot_train import plot_train; plot_train()"
+    )
+    run([sys.executable, "-c", plot, str(figure), "--algo", "sap", "--env", "Pendulum-v1", "-f", "logs", "-w", "1"], trained)
+    assert figure.stat().st_size > 0
+    all_plots = [sys.executable, "-m", "rl_zoo3.plots.all_plots", "--algos", "sap", "--env", "Pendulum-v1"]
+    run([*all_plots, "-f", "logs", "--no-display", "-o", "all_plots", "-min", "0"], cwd=trained)
+    assert (trained / "all_plots.pkl").exists()
+
+
+def test_startup_hook_imports_nothing_heavy():
+    code = "import sys; print(sorted(m for m in ('torch', 'rl_zoo3', 'sb3_sap', 'sb3_sap_zoo_hook') if m in sys.modules))"
+    result = run([sys.executable, "-c", code], cwd=Path("/"))
+    assert result.stdout.strip() == "['sb3_sap_zoo_hook']"
