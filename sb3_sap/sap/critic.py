@@ -1,5 +1,7 @@
 """The Q network of SAP, with a first layer split into a state part and an action part."""
 
+from typing import Any
+
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
@@ -63,6 +65,7 @@ class ParticleCritic(BaseModel):
             self.state_layers.append(state_layer)
             self.action_layers.append(action_layer)
             self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
+        self._workspaces: dict[str, th.Tensor] = {}
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -75,6 +78,48 @@ class ParticleCritic(BaseModel):
             head(state_layer(features) + action_layer(actions))
             for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
         )
+
+    def __getstate__(self) -> dict[str, Any]:
+        # Workspaces are scratch memory, not state.
+        return {**super().__getstate__(), "_workspaces": {}}
+
+    def _workspace(self, name: str, shape: tuple[int, ...], like: th.Tensor) -> th.Tensor:
+        buffer = self._workspaces.get(name)
+        if buffer is None or buffer.shape != shape or buffer.dtype != like.dtype or buffer.device != like.device:
+            buffer = self._workspaces[name] = like.new_empty(shape)
+        return buffer
+
+    @th.no_grad()
+    def q_particles_inference(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        ``q_particles`` without autograd, bit for bit: the same kernels in the same order, but each
+        B x N activation is written into a buffer that is kept between calls. On the CPU, a fresh tensor of
+        that size costs as much as the matrix product that fills it (the pages are faulted in every time).
+
+        :param features: extracted features, shape ``(B, F)``
+        :param particles: actions shared by all states, shape ``(N, D)``
+        :return: Q-values of shape ``(n_critics, B, N)``, a new tensor
+        """
+        n_states, n_particles = features.shape[0], particles.shape[0]
+        q_values = features.new_empty(self.n_critics, n_states, n_particles)
+        for index, (state_layer, action_layer, head) in enumerate(
+            zip(self.state_layers, self.action_layers, self.heads, strict=True)
+        ):
+            first = self._workspace("first", (n_states, n_particles, state_layer.out_features), features)
+            th.add(state_layer(features).unsqueeze(1), action_layer(particles).unsqueeze(0), out=first)
+            hidden = first.view(n_states * n_particles, -1)
+            for position, module in enumerate(head[:-1]):
+                if isinstance(module, nn.Linear):
+                    output = self._workspace(f"linear{position}", (hidden.shape[0], module.out_features), hidden)
+                    # The kernel that nn.Linear itself runs on a 2-D input with a bias.
+                    hidden = th.addmm(module.bias, hidden, module.weight.t(), out=output)
+                elif isinstance(module, nn.ReLU):
+                    hidden = hidden.relu_()
+                else:
+                    hidden = module(hidden)
+            last = head[-1]
+            q_values[index] = th.addmm(last.bias, hidden, last.weight.t()).view(n_states, n_particles)
+        return q_values
 
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """

@@ -1,6 +1,7 @@
 """Soft Action Particle (SAP, Kang, Lee and Oh, IROS 2019) as an SB3 off-policy algorithm."""
 
 import io
+import math
 import pathlib
 from typing import Any, ClassVar, TypeVar
 
@@ -20,11 +21,13 @@ from torch.nn import functional as F
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
+from sb3_sap.sap.precision import BF16ParticleQ
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
+TARGET_PRECISIONS = ("float32", "bfloat16")
 
 
 class SAP(OffPolicyAlgorithm):
@@ -73,6 +76,15 @@ class SAP(OffPolicyAlgorithm):
     :param n_critics: number of Q networks; with more than one the soft target takes their minimum,
         while the particle update and acting use their mean
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
+    :param target_precision: ``"float32"`` (exact, default) or ``"bfloat16"``: the soft target's B x N
+        evaluation runs its hidden layers on a bfloat16 copy of the target critic, refreshed after every
+        Polyak update (first and last layers stay float32). Several times faster on CPUs with AMX and on
+        GPUs; Q-values then differ from the exact ones by about 0.1%. Off by default: it changes the target
+    :param target_subset: evaluate the soft target on a random subset of K of the N particles, drawn anew
+        every gradient step, with the ``alpha * log(N / K)`` correction that keeps the sum's scale
+        (``None``: all N, the method as published)
+    :param compile_target: ``torch.compile`` the soft target's particle Q evaluation (the first call
+        compiles, which takes a while)
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy on creation (``net_arch``, ...)
@@ -120,6 +132,9 @@ class SAP(OffPolicyAlgorithm):
         use_target_particles: bool = True,
         n_critics: int = 1,
         target_update_interval: int = 1,
+        target_precision: str = "float32",
+        target_subset: int | None = None,
+        compile_target: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -137,6 +152,8 @@ class SAP(OffPolicyAlgorithm):
             particle_update=particle_update,
             resampling=resampling,
             n_critics=n_critics,
+            target_precision=target_precision,
+            target_subset=target_subset,
         )
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
@@ -179,6 +196,9 @@ class SAP(OffPolicyAlgorithm):
         self.use_target_particles = use_target_particles
         self.n_critics = int(n_critics)
         self.target_update_interval = target_update_interval
+        self.target_precision = target_precision
+        self.target_subset = target_subset
+        self.compile_target = compile_target
         if _init_setup_model:
             self._setup_model()
 
@@ -210,6 +230,20 @@ class SAP(OffPolicyAlgorithm):
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
         self._particle_diagnostics: dict[str, th.Tensor] = {}
+        self._setup_target_evaluation()
+
+    def _setup_target_evaluation(self) -> None:
+        """Choose how the soft target evaluates Q_target on B states x N particles (see ``target_precision``)."""
+        self._bf16_target = BF16ParticleQ(self.critic_target) if self.target_precision == "bfloat16" else None
+        if self._bf16_target is not None:
+            self._target_q_values = self._bf16_target.q_particles
+        elif self.compile_target:
+            # The functional reference: inductor plans its own buffers, and fuses the first layer's add and ReLU.
+            self._target_q_values = self.critic_target.q_particles
+        else:
+            self._target_q_values = self.critic_target.q_particles_inference
+        if self.compile_target:
+            self._target_q_values = th.compile(self._target_q_values, dynamic=False)
 
     def _create_aliases(self) -> None:
         self.critic = self.policy.critic
@@ -275,10 +309,18 @@ class SAP(OffPolicyAlgorithm):
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
         :return: the targets ``(B, 1)`` and the Q-values ``(B, N)`` they were made from
         """
+        ent_coef = self.policy.ent_coef_tensor
         features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
         actions, _ = self.particles.sample(target=self.use_target_particles, noise=noise)
-        next_q_values = self.critic_target.q_particles(features, actions).amin(dim=0)
-        next_values = soft_value(next_q_values, self.policy.ent_coef_tensor).unsqueeze(-1)
+        correction = 0.0
+        if self.target_subset is not None and self.target_subset < self.n_particles:
+            subset = th.randperm(self.n_particles, device=actions.device)[: self.target_subset]
+            actions = actions[subset]
+            correction = ent_coef * math.log(self.n_particles / self.target_subset)
+        if self._bf16_target is not None:
+            self._bf16_target.refresh()
+        next_q_values = self._target_q_values(features, actions).amin(dim=0)
+        next_values = (soft_value(next_q_values, ent_coef) + correction).unsqueeze(-1)
         return rewards + (1 - dones) * discounts * next_values, next_q_values
 
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
@@ -399,7 +441,8 @@ class SAP(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
-        return [*super()._excluded_save_params(), *derived, "_particle_diagnostics", "_replay_buffer_deferred"]
+        derived += ["_particle_diagnostics", "_replay_buffer_deferred", "_bf16_target", "_target_q_values"]
+        return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "critic.optimizer", "particles.optimizer"], []
@@ -414,6 +457,8 @@ def _check_hyperparameters(
     particle_update: str,
     resampling: str,
     n_critics: int,
+    target_precision: str,
+    target_subset: int | None,
 ) -> None:
     """Raise a ValueError that names the parameter for each value SAP cannot run with."""
     for name, value in (
@@ -433,6 +478,12 @@ def _check_hyperparameters(
         raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
     if resampling not in RESAMPLING_MODES:
         raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
+    if target_precision not in TARGET_PRECISIONS:
+        raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
+    if target_subset is not None and (
+        isinstance(target_subset, bool) or int(target_subset) != target_subset or not 1 <= target_subset <= n_particles
+    ):
+        raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
 
 
 def _check_action_space(action_space: spaces.Space | None) -> None:

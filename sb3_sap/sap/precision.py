@@ -1,0 +1,83 @@
+"""A bfloat16 copy of the target critic, for the soft target's B x N evaluation (an opt-in fast path)."""
+
+import torch as th
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_sap.sap.critic import ParticleCritic
+
+
+def _fused_linear_relu_available(device: th.device) -> bool:
+    # oneDNN's linear with a ReLU post-op (the kernel torch.compile itself emits on the CPU).
+    return (
+        device.type == "cpu"
+        and th.backends.mkldnn.is_available()
+        and hasattr(th.ops.mkldnn, "_linear_pointwise")
+        and th.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
+
+
+class BF16ParticleQ:
+    """
+    Evaluates ``ParticleCritic.q_particles`` of a critic with its hidden layers in bfloat16, where CPUs
+    with AMX (and GPUs) multiply several times faster than in float32. ``torch.autocast`` would cast the
+    weights again on every call; this copy is cast once and refreshed in place after each Polyak update.
+
+    The first layer's two small parts are computed in float32, added and rectified in float32, and only
+    then cast; the last layer (to one Q-value) runs in float32 too, since a bfloat16 output would round
+    Q itself to 8 significant bits. What is left in bfloat16 are the large hidden products.
+
+    :param critic: the critic to mirror (the target critic)
+    """
+
+    def __init__(self, critic: ParticleCritic) -> None:
+        self.critic = critic
+        self._fused = _fused_linear_relu_available(critic.device)
+        self.layers: list[list[tuple[th.Tensor, th.Tensor, bool]]] = []
+        self._sources: list[th.Tensor] = []
+        self._copies: list[th.Tensor] = []
+        for head in critic.heads:
+            modules = list(head)
+            if not all(isinstance(module, (nn.Linear, nn.ReLU)) for module in modules):
+                raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
+            # head = ReLU, Linear, ReLU, ..., Linear(-> 1): the middle Linears, each followed by a ReLU.
+            layers = []
+            for module in modules[1:-1]:
+                if isinstance(module, nn.Linear):
+                    weight, bias = module.weight.detach().to(th.bfloat16), module.bias.detach().to(th.bfloat16)
+                    self._sources += [module.weight, module.bias]
+                    self._copies += [weight, bias]
+                    layers.append((weight, bias))
+            self.layers.append(layers)
+
+    @th.no_grad()
+    def refresh(self) -> None:
+        """Copy the critic's current float32 weights into the bfloat16 copies."""
+        if self._copies:
+            th._foreach_copy_(self._copies, self._sources)
+
+    def _linear_relu(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        if self._fused:
+            return th.ops.mkldnn._linear_pointwise(hidden, weight, bias, "relu", [], "")
+        return F.linear(hidden, weight, bias).relu_()
+
+    @th.no_grad()
+    def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        :param features: extracted features, shape ``(B, F)``, float32
+        :param particles: actions shared by all states, shape ``(N, D)``, float32
+        :return: float32 Q-values of shape ``(n_critics, B, N)``
+        """
+        n_states, n_particles = features.shape[0], particles.shape[0]
+        q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
+        for index, (state_layer, action_layer, layers, head) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self.layers, self.critic.heads, strict=True)
+        ):
+            first = self.critic._workspace("first", (n_states, n_particles, state_layer.out_features), features)
+            th.add(state_layer(features).unsqueeze(1), action_layer(particles).unsqueeze(0), out=first)
+            hidden = first.relu_().view(n_states * n_particles, -1).to(th.bfloat16)
+            for weight, bias in layers:
+                hidden = self._linear_relu(hidden, weight, bias)
+            last = head[-1]
+            q_values[index] = F.linear(hidden.float(), last.weight, last.bias).view(n_states, n_particles)
+        return q_values

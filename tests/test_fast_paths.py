@@ -1,0 +1,122 @@
+"""Each fast path of the soft target computes the same function as the reference path."""
+
+import math
+
+import pytest
+import torch as th
+from stable_baselines3.common.envs import IdentityEnvBox
+
+from sb3_sap import SAP
+from sb3_sap.sap.policies import soft_value
+
+
+def trained_model(**kwargs) -> SAP:
+    env = IdentityEnvBox(low=-1.0, high=1.0, ep_length=20)
+    params = dict(n_particles=16, learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[64, 48, 32]), seed=0)
+    model = SAP("MlpPolicy", env, **{**params, **kwargs})
+    model.learn(60)
+    return model
+
+
+def reference_target(model: SAP, data, noise: th.Tensor) -> th.Tensor:
+    with th.no_grad():
+        features = model.critic_target.extract_features(data.next_observations, model.critic_target.features_extractor)
+        actions, _ = model.particles.sample(target=True, noise=noise)
+        q_values = model.critic_target.q_particles(features, actions).amin(dim=0)
+        value = soft_value(q_values, model.policy.ent_coef_tensor).unsqueeze(-1)
+        return data.rewards + (1 - data.dones) * model.gamma * value
+
+
+def test_default_target_path_is_bitwise_the_reference():
+    model = trained_model(n_critics=2)
+    data = model.replay_buffer.sample(32)
+    noise = th.randn(16, 1)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    assert th.equal(target, reference_target(model, data, noise))
+
+
+def test_bf16_target_is_within_its_stated_tolerance():
+    model = trained_model(target_precision="bfloat16", n_critics=2)
+    data = model.replay_buffer.sample(32)
+    noise = th.randn(16, 1)
+    with th.no_grad():
+        # Scale the critic so that Q is far from 0: the tolerance is relative to |Q|.
+        model.critic_target.heads[0][-1].bias.add_(50.0)
+        model.critic_target.heads[1][-1].bias.add_(50.0)
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    expected = reference_target(model, data, noise)
+    # Stated tolerance of target_precision="bfloat16": 1% of |target| (typically about 0.1%).
+    assert th.allclose(target, expected, rtol=1e-2, atol=1e-3)
+    assert not th.equal(target, expected)  # it really ran in bfloat16
+
+
+def test_bf16_copy_follows_the_polyak_updates():
+    model = trained_model(target_precision="bfloat16")
+    before = [w.clone() for w in model._bf16_target._copies]
+    model.learn(30, reset_num_timesteps=False)
+    data = model.replay_buffer.sample(8)
+    with th.no_grad():
+        model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
+    after = model._bf16_target._copies
+    assert any(not th.equal(a, b) for a, b in zip(before, after, strict=True))
+    for copy, source in zip(after, model._bf16_target._sources, strict=True):
+        assert th.equal(copy, source.detach().to(th.bfloat16))
+
+
+def test_subset_target_is_the_reference_on_the_subset_plus_log_n_over_k():
+    model = trained_model(target_subset=5, ent_coef=0.3)
+    data = model.replay_buffer.sample(8)
+    noise = th.randn(16, 1)
+    th.manual_seed(11)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    th.manual_seed(11)
+    subset = th.randperm(16)[:5]
+    with th.no_grad():
+        features = model.critic_target.extract_features(data.next_observations, model.critic_target.features_extractor)
+        actions, _ = model.particles.sample(target=True, noise=noise)
+        q_values = model.critic_target.q_particles(features, actions[subset])[0]
+        value = 0.3 * th.logsumexp(q_values / 0.3, dim=-1) + 0.3 * math.log(16 / 5)
+        expected = data.rewards + (1 - data.dones) * model.gamma * value.unsqueeze(-1)
+    th.testing.assert_close(target, expected, rtol=1e-6, atol=1e-6)
+
+
+def test_full_subset_is_the_exact_target():
+    model = trained_model(target_subset=16)
+    data = model.replay_buffer.sample(8)
+    noise = th.randn(16, 1)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    assert th.equal(target, reference_target(model, data, noise))
+
+
+def test_compiled_target_matches_the_reference():
+    model = trained_model(compile_target=True)
+    data = model.replay_buffer.sample(32)
+    noise = th.randn(16, 1)
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    # Inductor fuses and reorders float32 arithmetic, so this path is close, not bitwise.
+    th.testing.assert_close(target, reference_target(model, data, noise), rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(target_precision="float16"), "target_precision"),
+        (dict(target_subset=0), "target_subset"),
+        (dict(target_subset=200), "target_subset"),
+    ],
+)
+def test_bad_fast_path_options(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SAP("MlpPolicy", "Pendulum-v1", n_particles=16, **kwargs)
+
+
+def test_fast_path_models_save_and_load(tmp_path):
+    model = trained_model(target_precision="bfloat16", target_subset=8)
+    model.save(tmp_path / "fast.zip")
+    loaded = SAP.load(tmp_path / "fast.zip", env=model.get_env())
+    assert loaded.target_precision == "bfloat16" and loaded.target_subset == 8
+    loaded.learn(20, reset_num_timesteps=False)
