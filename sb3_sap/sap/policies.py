@@ -51,7 +51,8 @@ class ActionParticlePolicy(BasePolicy):
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255
     :param optimizer_class: optimizer of the critic and of the particles
-    :param optimizer_kwargs: extra keyword arguments of the optimizer
+    :param optimizer_kwargs: extra keyword arguments of the optimizer; for Adam and AdamW, None means
+        ``{"fused": True}``
     :param n_critics: number of Q networks; acting uses their mean
     :param n_particles: number of particles N (the paper's N_A)
     :param sigma_max: upper bound of each particle std, in the scaled action space
@@ -100,6 +101,9 @@ class ActionParticlePolicy(BasePolicy):
         self.sigma_max = sigma_max
         self.ent_coef = ent_coef
         self.particle_learning_rate = particle_learning_rate
+        if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
+            # PyTorch's single-kernel Adam: the same update, in a fraction of the per-step overhead.
+            self.optimizer_kwargs = {"fused": True}
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
@@ -163,7 +167,10 @@ class ActionParticlePolicy(BasePolicy):
         :param particles: actions shared by all states, shape ``(N, D)``
         :return: Q-values of shape ``(B, N)``
         """
-        return self.critic.q_particles(features, particles).mean(dim=0)
+        if th.is_grad_enabled():
+            return self.critic.q_particles(features, particles).mean(dim=0)
+        # Bit for bit the same values, without a fresh allocation for each large activation.
+        return self.critic.q_particles_inference(features, particles).mean(dim=0)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
@@ -179,13 +186,15 @@ class ActionParticlePolicy(BasePolicy):
             index = self.particle_q_values(features, actions).argmax(dim=1)
         else:
             actions, _ = self.particles.sample()
-            logits = self.particle_q_values(features, actions) / self.ent_coef_tensor
-            index = th.distributions.Categorical(logits=logits).sample()
+            probs = th.softmax(self.particle_q_values(features, actions) / self.ent_coef_tensor, dim=-1)
+            index = th.multinomial(probs, 1).squeeze(-1)
         return actions[index]
 
     def set_training_mode(self, mode: bool) -> None:
-        self.critic.set_training_mode(mode)
-        self.training = mode
+        # SB3 calls this on every environment step; walking the module tree each time costs more than acting.
+        if mode != self.training or mode != self.critic.training:
+            self.critic.set_training_mode(mode)
+            self.training = mode
 
 
 MlpPolicy = ActionParticlePolicy

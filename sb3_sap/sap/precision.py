@@ -27,12 +27,21 @@ class BF16ParticleQ:
     then cast; the last layer (to one Q-value) runs in float32 too, since a bfloat16 output would round
     Q itself to 8 significant bits. What is left in bfloat16 are the large hidden products.
 
+    With ``compile=True``, ``torch.compile`` fuses the memory-bound steps: the first layer's add, ReLU and
+    cast become one pass, and the last layer's cast and product one reduction (still float32 arithmetic).
+
     :param critic: the critic to mirror (the target critic)
+    :param compile: evaluate through ``torch.compile`` (the first call compiles)
     """
 
-    def __init__(self, critic: ParticleCritic) -> None:
+    def __init__(self, critic: ParticleCritic, compile: bool = False) -> None:
         self.critic = critic
         self._fused = _fused_linear_relu_available(critic.device)
+        self._compiled = compile
+        if compile:
+            # The matrix products stay with oneDNN; inductor fuses the memory-bound passes around them.
+            self._first = th.compile(_first_layer_bf16, dynamic=False)
+            self._last = th.compile(_last_layer_fp32, dynamic=False)
         self.layers: list[list[tuple[th.Tensor, th.Tensor, bool]]] = []
         self._sources: list[th.Tensor] = []
         self._copies: list[th.Tensor] = []
@@ -68,16 +77,39 @@ class BF16ParticleQ:
         :param particles: actions shared by all states, shape ``(N, D)``, float32
         :return: float32 Q-values of shape ``(n_critics, B, N)``
         """
+        if self._compiled:
+            q_list = []
+            for state_layer, action_layer, layers, head in zip(
+                self.critic.state_layers, self.critic.action_layers, self.layers, self.critic.heads, strict=True
+            ):
+                hidden = self._first(state_layer(features), action_layer(particles))
+                for weight, bias in layers:
+                    hidden = self._linear_relu(hidden, weight, bias)
+                q_list.append(self._last(hidden, head[-1].weight, head[-1].bias).view(features.shape[0], -1))
+            return th.stack(q_list)
         n_states, n_particles = features.shape[0], particles.shape[0]
         q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
         for index, (state_layer, action_layer, layers, head) in enumerate(
             zip(self.critic.state_layers, self.critic.action_layers, self.layers, self.critic.heads, strict=True)
         ):
-            first = self.critic._workspace("first", (n_states, n_particles, state_layer.out_features), features)
+            shape = (n_states * n_particles, state_layer.out_features)
+            first = self.critic._workspace("first", (n_states, n_particles, shape[1]), features)
             th.add(state_layer(features).unsqueeze(1), action_layer(particles).unsqueeze(0), out=first)
-            hidden = first.relu_().view(n_states * n_particles, -1).to(th.bfloat16)
+            hidden = self.critic._workspace("first_bf16", shape, first.new_empty((), dtype=th.bfloat16))
+            hidden.copy_(first.relu_().view(shape))
             for weight, bias in layers:
                 hidden = self._linear_relu(hidden, weight, bias)
             last = head[-1]
-            q_values[index] = F.linear(hidden.float(), last.weight, last.bias).view(n_states, n_particles)
+            hidden32 = self.critic._workspace("last_input", hidden.shape, features).copy_(hidden)
+            q_values[index] = th.addmm(last.bias, hidden32, last.weight.t()).view(n_states, n_particles)
         return q_values
+
+
+def _first_layer_bf16(state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
+    """ReLU of the broadcast sum, cast to bfloat16: ``(B * N, H)``. Compiled, it is a single pass."""
+    return F.relu(state_part.unsqueeze(1) + action_part.unsqueeze(0)).to(th.bfloat16).flatten(0, 1)
+
+
+def _last_layer_fp32(hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+    """The single-output layer in float32 from a bfloat16 input. Compiled, the cast fuses into the reduction."""
+    return (hidden.float() * weight.squeeze(0)).sum(dim=-1) + bias

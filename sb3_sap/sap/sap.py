@@ -14,7 +14,7 @@ from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
+from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
@@ -22,6 +22,7 @@ from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
 from sb3_sap.sap.precision import BF16ParticleQ
+from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
@@ -229,21 +230,22 @@ class SAP(OffPolicyAlgorithm):
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
+        self._critic_params = list(self.critic.parameters())
+        self._critic_target_params = list(self.critic_target.parameters())
         self._particle_diagnostics: dict[str, th.Tensor] = {}
         self._setup_target_evaluation()
 
     def _setup_target_evaluation(self) -> None:
         """Choose how the soft target evaluates Q_target on B states x N particles (see ``target_precision``)."""
-        self._bf16_target = BF16ParticleQ(self.critic_target) if self.target_precision == "bfloat16" else None
-        if self._bf16_target is not None:
+        self._bf16_target = None
+        if self.target_precision == "bfloat16":
+            self._bf16_target = BF16ParticleQ(self.critic_target, compile=self.compile_target)
             self._target_q_values = self._bf16_target.q_particles
         elif self.compile_target:
             # The functional reference: inductor plans its own buffers, and fuses the first layer's add and ReLU.
-            self._target_q_values = self.critic_target.q_particles
+            self._target_q_values = th.compile(self.critic_target.q_particles, dynamic=False)
         else:
             self._target_q_values = self.critic_target.q_particles_inference
-        if self.compile_target:
-            self._target_q_values = th.compile(self._target_q_values, dynamic=False)
 
     def _create_aliases(self) -> None:
         self.critic = self.policy.critic
@@ -281,9 +283,9 @@ class SAP(OffPolicyAlgorithm):
 
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
-                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                fused_polyak_update(self._critic_params, self._critic_target_params, self.tau)
                 # Running statistics are copied, not averaged.
-                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                fused_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
 
@@ -441,6 +443,7 @@ class SAP(OffPolicyAlgorithm):
     def _excluded_save_params(self) -> list[str]:
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
+        derived += ["_critic_params", "_critic_target_params"]
         derived += ["_particle_diagnostics", "_replay_buffer_deferred", "_bf16_target", "_target_q_values"]
         return [*super()._excluded_save_params(), *derived]
 

@@ -1,0 +1,121 @@
+"""Training throughput of SAP against SB3's SAC, TD3 and DDPG on HalfCheetah-v4, and predict() latency.
+
+Usage: ``python benchmarks/throughput.py [--rounds 5] [--steps 200] [--out benchmarks/results/throughput.md]``
+
+All models live in one process. Each is first run past ``learning_starts`` (so that every timed step
+trains, and torch.compile has compiled), then the models take turns: in each round every model trains
+``--steps`` more steps, timed. A model's figure is the median over rounds; the SAP/SAC ratio divides
+medians. SAC, TD3 and DDPG use rl-zoo3's HalfCheetah-v4 settings (SAC's are its defaults), SAP the
+HalfCheetah-v4 entry of hyperparams/sap.yml with N overridden. All keep one gradient step per env step.
+``learning_starts`` is lowered to ``--learning-starts`` for every model: it only delays the timed part.
+"""
+
+import argparse
+import statistics
+import time
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from common import command_line, machine_description, zoo_hyperparams
+from stable_baselines3 import DDPG, SAC, TD3
+from stable_baselines3.common.base_class import BaseAlgorithm
+
+from sb3_sap import SAP
+from sb3_sap.hyperparams import load_hyperparams
+
+ENV_ID = "HalfCheetah-v4"
+
+
+def sap_variants() -> dict[str, dict[str, Any]]:
+    base = load_hyperparams(ENV_ID)
+    base.pop("n_timesteps")
+    return {
+        "SAP N=16": {**base, "n_particles": 16},
+        "SAP N=64": {**base, "n_particles": 64},
+        "SAP N=128": {**base, "n_particles": 128},
+        "SAP N=128 bf16": {**base, "n_particles": 128, "target_precision": "bfloat16"},
+        "SAP N=128 K=32": {**base, "n_particles": 128, "target_subset": 32},
+        "SAP N=128 compile": {**base, "n_particles": 128, "compile_target": True},
+        "SAP N=128 bf16 compile": {**base, "n_particles": 128, "target_precision": "bfloat16", "compile_target": True},
+        "SAP N=128 bf16 K=32": {**base, "n_particles": 128, "target_precision": "bfloat16", "target_subset": 32},
+    }
+
+
+def build_models(learning_starts: int, seed: int) -> dict[str, BaseAlgorithm]:
+    specs: dict[str, tuple[type[BaseAlgorithm], dict[str, Any]]] = {
+        "SAC": (SAC, zoo_hyperparams("sac", ENV_ID)),
+        "TD3": (TD3, zoo_hyperparams("td3", ENV_ID)),
+        "DDPG": (DDPG, zoo_hyperparams("ddpg", ENV_ID)),
+    }
+    specs.update({name: (SAP, params) for name, params in sap_variants().items()})
+    models = {}
+    for name, (algo, params) in specs.items():
+        params = {**params, "learning_starts": learning_starts}
+        models[name] = algo(env=gym.make(ENV_ID), seed=seed, device="cpu", **params)
+    return models
+
+
+def time_training(model: BaseAlgorithm, steps: int) -> float:
+    start = time.perf_counter()
+    model.learn(steps, reset_num_timesteps=False)
+    return steps / (time.perf_counter() - start)
+
+
+def time_predict(model: BaseAlgorithm, batch: int, calls: int) -> float:
+    obs = np.stack([model.observation_space.sample() for _ in range(batch)]) if batch > 1 else model.observation_space.sample()
+    for _ in range(5):
+        model.predict(obs, deterministic=True)
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        model.predict(obs, deterministic=True)
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
+    args = parser.parse_args()
+
+    models = build_models(args.learning_starts, args.seed)
+    for name, model in models.items():
+        model.learn(args.learning_starts + 50)  # past learning_starts, and compiled
+        print(f"warmed up {name}", flush=True)
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for round_index in range(args.rounds):
+        for name, model in models.items():
+            rates[name].append(time_training(model, args.steps))
+        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+
+    sac = statistics.median(rates["SAC"])
+    lines = [
+        "# Training throughput on HalfCheetah-v4",
+        "",
+        f"Command: `{command_line()}`  ",
+        f"Machine: {machine_description()}  ",
+        f"Budget: {args.rounds} rounds x {args.steps} timed steps per model, after {args.learning_starts + 50} warm-up "
+        f"steps; seed {args.seed}; one process, models in turn. Figures are medians over rounds.",
+        "",
+        "| model | steps/s (median) | min | max | / SAC | predict 1 obs (ms) | predict 256 obs (ms) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, model in models.items():
+        median = statistics.median(rates[name])
+        lines.append(
+            f"| {name} | {median:.1f} | {min(rates[name]):.1f} | {max(rates[name]):.1f} | {median / sac:.2f}x | "
+            f"{time_predict(model, 1, 300):.3f} | {time_predict(model, 256, 50):.2f} |"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
