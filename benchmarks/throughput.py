@@ -1,6 +1,11 @@
-"""Training throughput of SAP against SB3's SAC, TD3 and DDPG on HalfCheetah-v4, and predict() latency.
+"""Training throughput of SAP against SB3's SAC, TD3 and DDPG on HalfCheetah-v4, predict() latency, and
+what SAP's fast-path options do to the return.
 
-Usage: ``python benchmarks/throughput.py [--rounds 5] [--steps 200] [--out benchmarks/results/throughput.md]``
+Usage: ``python benchmarks/throughput.py speed [--rounds 5] [--steps 200]`` and
+``python benchmarks/throughput.py returns [--seeds 0 1 2]``. Each part rewrites its own section of
+``benchmarks/results/throughput.md``.
+
+speed:
 
 All models live in one process. Each is first run past ``learning_starts`` (so that every timed step
 trains, and torch.compile has compiled), then the models take turns: in each round every model trains
@@ -8,9 +13,14 @@ trains, and torch.compile has compiled), then the models take turns: in each rou
 medians. SAC, TD3 and DDPG use rl-zoo3's HalfCheetah-v4 settings (SAC's are its defaults), SAP the
 HalfCheetah-v4 entry of hyperparams/sap.yml with N overridden. All keep one gradient step per env step.
 ``learning_starts`` is lowered to ``--learning-starts`` for every model: it only delays the timed part.
+
+returns: each fast-path option against the exact path, same seeds, on Pendulum-v1 (sap.yml, 10k steps)
+and on HalfCheetah-v4 (sap.yml with N = 128, ``--cheetah-steps`` steps after the authors' 10k warm-up).
+The return is the mean of 10 (Pendulum) or 3 (HalfCheetah) deterministic evaluation episodes.
 """
 
 import argparse
+import re
 import statistics
 import time
 from pathlib import Path
@@ -21,6 +31,8 @@ import numpy as np
 from common import command_line, machine_description, zoo_hyperparams
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_sap import SAP
 from sb3_sap.hyperparams import load_hyperparams
@@ -75,15 +87,48 @@ def time_predict(model: BaseAlgorithm, batch: int, calls: int) -> float:
     return statistics.median(times) * 1e3
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--rounds", type=int, default=5)
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--learning-starts", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
-    args = parser.parse_args()
+OPTIONS = {
+    "exact (default)": {},
+    "bf16": {"target_precision": "bfloat16"},
+    "bf16 + compile": {"target_precision": "bfloat16", "compile_target": True},
+    "compile": {"compile_target": True},
+    "subset K = N/4": {"target_subset": "quarter"},
+}
 
+
+def option_params(option: dict[str, Any], n_particles: int) -> dict[str, Any]:
+    if option.get("target_subset") == "quarter":
+        return {**option, "target_subset": n_particles // 4}
+    return option
+
+
+def seeded_return(env_id: str, option: dict[str, Any], seed: int, timesteps: int | None, episodes: int) -> float:
+    params = load_hyperparams(env_id)
+    n_timesteps = int(timesteps if timesteps is not None else params.pop("n_timesteps"))
+    params.pop("n_timesteps", None)
+    if env_id == ENV_ID:
+        params["n_particles"] = 128
+    params.update(option_params(option, params["n_particles"]))
+    model = SAP(env=make_vec_env(env_id, seed=seed), seed=seed, device="cpu", **params)
+    model.learn(n_timesteps)
+    mean_return, _ = evaluate_policy(model, make_vec_env(env_id, seed=seed + 1000), n_eval_episodes=episodes)
+    return float(mean_return)
+
+
+def write_section(path: Path, name: str, lines: list[str]) -> None:
+    """Replace the section ``name`` of the results file (between HTML comment markers), keeping the others."""
+    text = path.read_text() if path.exists() else "# Training throughput on HalfCheetah-v4\n"
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    block = "\n".join([begin, *lines, end])
+    if begin in text:
+        text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, text, flags=re.S)
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+
+
+def speed(args: argparse.Namespace) -> list[str]:
     models = build_models(args.learning_starts, args.seed)
     for name, model in models.items():
         model.learn(args.learning_starts + 50)  # past learning_starts, and compiled
@@ -96,7 +141,7 @@ def main() -> None:
 
     sac = statistics.median(rates["SAC"])
     lines = [
-        "# Training throughput on HalfCheetah-v4",
+        "## Steps per second and predict() latency",
         "",
         f"Command: `{command_line()}`  ",
         f"Machine: {machine_description()}  ",
@@ -112,8 +157,47 @@ def main() -> None:
             f"| {name} | {median:.1f} | {min(rates[name]):.1f} | {max(rates[name]):.1f} | {median / sac:.2f}x | "
             f"{time_predict(model, 1, 300):.3f} | {time_predict(model, 256, 50):.2f} |"
         )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def returns(args: argparse.Namespace) -> list[str]:
+    lines = [
+        "## What each fast path does to the return",
+        "",
+        f"Command: `{command_line()}`  ",
+        f"Machine: {machine_description()}  ",
+        f"Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, mean of 10 deterministic episodes. "
+        f"HalfCheetah-v4: sap.yml with N = 128, {args.cheetah_steps} steps (10k of them warm-up), "
+        f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes.",
+        "",
+        "| option | Pendulum-v1 per seed | Pendulum-v1 mean | HalfCheetah-v4 per seed | HalfCheetah-v4 mean |",
+        "|---|---|---|---|---|",
+    ]
+    for name, option in OPTIONS.items():
+        pendulum = [seeded_return("Pendulum-v1", option, seed, None, 10) for seed in args.seeds]
+        cheetah = [seeded_return(ENV_ID, option, seed, args.cheetah_steps, 3) for seed in args.cheetah_seeds]
+        lines.append(
+            f"| {name} | {', '.join(f'{r:.0f}' for r in pendulum)} | {np.mean(pendulum):.0f} | "
+            f"{', '.join(f'{r:.0f}' for r in cheetah)} | {np.mean(cheetah):.0f} |"
+        )
+        print(lines[-1], flush=True)
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("part", choices=["speed", "returns"])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--cheetah-seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--cheetah-steps", type=int, default=20_000)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
+    args = parser.parse_args()
+    lines = speed(args) if args.part == "speed" else returns(args)
+    write_section(args.out, args.part, lines)
     print("\n".join(lines))
 
 

@@ -7,7 +7,6 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
@@ -18,6 +17,7 @@ from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
+from sb3_sap.sap.checks import check_action_space, check_hyperparameters, parse_ent_coef
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
@@ -26,9 +26,9 @@ from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
-PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
-RESAMPLING_MODES = ("random", "dpp", "none")
-TARGET_PRECISIONS = ("float32", "bfloat16")
+# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N.
+# Chosen by benchmarks/ent_coef_auto.py (benchmarks/results/ent_coef_auto.md).
+TARGET_ENTROPY_FRACTION = 0.5
 
 
 class SAP(OffPolicyAlgorithm):
@@ -61,7 +61,11 @@ class SAP(OffPolicyAlgorithm):
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
     :param n_particles: number of particles N, the paper's N_A (paper, Table I: 128)
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
-        (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle)
+        (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle). ``"auto"`` learns log alpha so that the
+        entropy of the particle softmax tracks ``target_entropy``, as SAC does for its temperature;
+        ``"auto_0.1"`` starts it at 0.1 instead of 1.0
+    :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
+        It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). The authors'
         code compares the squared distance with its ``min_d``; the default is their HalfCheetah value 0.3
         in those terms, ``sqrt(0.3) = 0.548``
@@ -124,7 +128,8 @@ class SAP(OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         n_particles: int = 128,
-        ent_coef: float = 0.1,
+        ent_coef: float | str = 0.1,
+        target_entropy: float | str = "auto",
         d_min: float = 0.548,
         sigma_max: float = 0.1,
         particle_update_interval: int = 100,
@@ -144,9 +149,10 @@ class SAP(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        _check_hyperparameters(
+        check_hyperparameters(
             n_particles=n_particles,
             ent_coef=ent_coef,
+            target_entropy=target_entropy,
             d_min=d_min,
             sigma_max=sigma_max,
             particle_update_interval=particle_update_interval,
@@ -158,7 +164,7 @@ class SAP(OffPolicyAlgorithm):
         )
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
-            _check_action_space(env.action_space)
+            check_action_space(env.action_space)
         super().__init__(
             policy,
             env,
@@ -188,7 +194,8 @@ class SAP(OffPolicyAlgorithm):
         )
         self.particle_learning_rate = particle_learning_rate
         self.n_particles = int(n_particles)
-        self.ent_coef = float(ent_coef)
+        self.ent_coef = ent_coef
+        self.target_entropy = target_entropy
         self.d_min = float(d_min)
         self.sigma_max = float(sigma_max)
         self.particle_update_interval = int(particle_update_interval)
@@ -204,7 +211,7 @@ class SAP(OffPolicyAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
-        _check_action_space(self.action_space)
+        check_action_space(self.action_space)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
         # The algorithm's own settings reach the policy here, so the two cannot disagree (a copy: the
         # caller's dict stays as it was). The policy only needs the first particle learning rate; train()
@@ -213,7 +220,7 @@ class SAP(OffPolicyAlgorithm):
             **self.policy_kwargs,
             "n_particles": self.n_particles,
             "sigma_max": self.sigma_max,
-            "ent_coef": self.ent_coef,
+            "ent_coef": parse_ent_coef(self.ent_coef)[0],
             "n_critics": self.n_critics,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
@@ -234,6 +241,26 @@ class SAP(OffPolicyAlgorithm):
         self._critic_target_params = list(self.critic_target.parameters())
         self._particle_diagnostics: dict[str, th.Tensor] = {}
         self._setup_target_evaluation()
+        self._setup_ent_coef()
+
+    def _setup_ent_coef(self) -> None:
+        """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at (section "Beyond the paper")."""
+        initial_value, learned = parse_ent_coef(self.ent_coef)
+        self.log_ent_coef: th.Tensor | None = None
+        self.ent_coef_optimizer: th.optim.Optimizer | None = None
+        if not learned:
+            return
+        max_entropy = math.log(self.n_particles)
+        if self.target_entropy == "auto":
+            self.target_entropy_value = TARGET_ENTROPY_FRACTION * max_entropy
+        else:
+            self.target_entropy_value = float(self.target_entropy)
+            if not 0.0 <= self.target_entropy_value <= max_entropy:
+                raise ValueError(
+                    f"target_entropy must lie in [0, log(n_particles)] = [0, {max_entropy:.3f}], got {self.target_entropy!r}"
+                )
+        self.log_ent_coef = th.full((1,), math.log(initial_value), device=self.device).requires_grad_(True)
+        self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
 
     def _setup_target_evaluation(self) -> None:
         """Choose how the soft target evaluates Q_target on B states x N particles (see ``target_precision``)."""
@@ -254,12 +281,12 @@ class SAP(OffPolicyAlgorithm):
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.set_training_mode(True)
-        self._update_learning_rate(self.critic.optimizer)
+        self._update_learning_rate([self.critic.optimizer] + ([self.ent_coef_optimizer] if self.ent_coef_optimizer else []))
         update_learning_rate(self.particles.optimizer, self.particle_lr_schedule(self._current_progress_remaining))
         ent_coef = self.policy.ent_coef_tensor
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
-        critic_losses, q_means, entropies = [], [], []
+        critic_losses, q_means, entropies, ent_coef_losses = [], [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, the discount is gamma**n (or less after an early termination).
@@ -269,7 +296,19 @@ class SAP(OffPolicyAlgorithm):
                 target_q_values, next_q_values = self.soft_target(
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
-                entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
+                entropy = softmax_entropy(next_q_values, ent_coef).mean()
+                entropies.append(entropy)
+
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                # SAC's temperature loss with the softmax's exact entropy: alpha rises while the entropy is
+                # below its target, and falls while it is above.
+                ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
+                ent_coef_losses.append(ent_coef_loss.detach())
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+                with th.no_grad():
+                    ent_coef.copy_(self.log_ent_coef.exp().squeeze(0))
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -289,7 +328,7 @@ class SAP(OffPolicyAlgorithm):
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
 
-        self._record(critic_losses, q_means, entropies)
+        self._record(critic_losses, q_means, entropies, ent_coef_losses)
 
     def soft_target(
         self,
@@ -363,9 +402,17 @@ class SAP(OffPolicyAlgorithm):
         if self.particle_update != "none":
             self.particles.update_targets_(self.tau)
 
-    def _record(self, critic_losses: list[th.Tensor], q_means: list[th.Tensor], entropies: list[th.Tensor]) -> None:
+    def _record(
+        self,
+        critic_losses: list[th.Tensor],
+        q_means: list[th.Tensor],
+        entropies: list[th.Tensor],
+        ent_coef_losses: list[th.Tensor],
+    ) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/ent_coef", self.ent_coef)
+        self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
@@ -448,49 +495,7 @@ class SAP(OffPolicyAlgorithm):
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
-        return ["policy", "critic.optimizer", "particles.optimizer"], []
-
-
-def _check_hyperparameters(
-    n_particles: int,
-    ent_coef: float,
-    d_min: float,
-    sigma_max: float,
-    particle_update_interval: int,
-    particle_update: str,
-    resampling: str,
-    n_critics: int,
-    target_precision: str,
-    target_subset: int | None,
-) -> None:
-    """Raise a ValueError that names the parameter for each value SAP cannot run with."""
-    for name, value in (
-        ("n_particles", n_particles),
-        ("particle_update_interval", particle_update_interval),
-        ("n_critics", n_critics),
-    ):
-        if isinstance(value, bool) or int(value) != value or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if isinstance(ent_coef, str) or not ent_coef > 0:
-        raise ValueError(f"ent_coef (alpha) must be a float > 0, got {ent_coef!r}")
-    if not d_min >= 0:
-        raise ValueError(f"d_min must be >= 0, got {d_min!r}")
-    if not sigma_max > 0:
-        raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
-    if particle_update not in PARTICLE_UPDATE_MODES:
-        raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
-    if resampling not in RESAMPLING_MODES:
-        raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
-    if target_precision not in TARGET_PRECISIONS:
-        raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
-    if target_subset is not None and (
-        isinstance(target_subset, bool) or int(target_subset) != target_subset or not 1 <= target_subset <= n_particles
-    ):
-        raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
-
-
-def _check_action_space(action_space: spaces.Space | None) -> None:
-    if not isinstance(action_space, spaces.Box):
-        raise ValueError(f"SAP needs a continuous (Box) action space, got action_space={action_space}")
-    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
-        raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")
+        state_dicts = ["policy", "critic.optimizer", "particles.optimizer"]
+        if self.ent_coef_optimizer is not None:
+            return [*state_dicts, "ent_coef_optimizer"], ["log_ent_coef"]
+        return state_dicts, []

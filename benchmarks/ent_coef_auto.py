@@ -1,0 +1,93 @@
+"""ent_coef="auto" against the authors' fixed grid of alpha, and the choice of target_entropy's default.
+
+Usage: ``python benchmarks/ent_coef_auto.py [--seeds 0 1 2] [--workers 2]``
+
+Every run uses sap.yml's Pendulum-v1 entry (N = 16, 10k steps; on InvertedPendulum-v4 too) and changes only
+ent_coef / target_entropy. The return is the mean of 10 deterministic evaluation episodes (eval seed =
+seed + 1000). Part 1 picks the default fraction of log N for target_entropy="auto"; part 2 compares
+ent_coef="auto" at that default with each alpha of the authors' grid {0.5, 0.1, 0.01}.
+"""
+
+import argparse
+import math
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import torch as th
+from common import command_line, machine_description
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_sap import SAP
+from sb3_sap.hyperparams import load_hyperparams
+from sb3_sap.sap.sap import TARGET_ENTROPY_FRACTION
+
+FRACTIONS = (0.25, 0.5, 0.75)
+GRID = (0.5, 0.1, 0.01)
+TASKS = ("Pendulum-v1", "InvertedPendulum-v4")
+
+
+def run(task: str, ent_coef: float | str, fraction: float | None, seed: int) -> float:
+    th.set_num_threads(1)
+    params = load_hyperparams("Pendulum-v1")
+    n_timesteps = params.pop("n_timesteps")
+    params["ent_coef"] = ent_coef
+    if fraction is not None:
+        params["target_entropy"] = fraction * math.log(params["n_particles"])
+    model = SAP(env=make_vec_env(task, seed=seed), seed=seed, device="cpu", **params)
+    model.learn(n_timesteps)
+    mean_return, _ = evaluate_policy(model, make_vec_env(task, seed=seed + 1000), n_eval_episodes=10)
+    return float(mean_return)
+
+
+def row(label: str, returns: list[float]) -> str:
+    return f"| {label} | {', '.join(f'{r:.0f}' for r in returns)} | {np.mean(returns):.0f} | {np.std(returns):.0f} |"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ent_coef_auto.md")
+    args = parser.parse_args()
+
+    jobs = {}
+    with ProcessPoolExecutor(args.workers) as pool:
+        for fraction in FRACTIONS:
+            for seed in args.seeds:
+                jobs[("fraction", fraction, seed)] = pool.submit(run, "Pendulum-v1", "auto", fraction, seed)
+        for task in TASKS:
+            for seed in args.seeds:
+                jobs[(task, "auto", seed)] = pool.submit(run, task, "auto", None, seed)
+                for alpha in GRID:
+                    jobs[(task, alpha, seed)] = pool.submit(run, task, alpha, None, seed)
+        results = {key: job.result() for key, job in jobs.items()}
+
+    header = ["| setting | return per seed | mean | std |", "|---|---|---|---|"]
+    lines = [
+        '# ent_coef="auto" against the authors\' grid of alpha',
+        "",
+        f"Command: `{command_line()}`  ",
+        f"Machine: {machine_description()} (1 thread per run)  ",
+        f"Budget: sap.yml's Pendulum-v1 entry (N = 16, 10k steps) on each task; seeds {args.seeds}; "
+        "mean of 10 deterministic evaluation episodes.",
+        "",
+        '## 1. Default of target_entropy: a fraction of log N (Pendulum-v1, ent_coef="auto")',
+        "",
+        *header,
+        *[row(f"{f} log N", [results[("fraction", f, s)] for s in args.seeds]) for f in FRACTIONS],
+        "",
+        f"Chosen default: TARGET_ENTROPY_FRACTION = {TARGET_ENTROPY_FRACTION}.",
+    ]
+    for task in TASKS:
+        lines += ["", f"## 2. {task}: auto against fixed alpha", "", *header]
+        lines.append(row(f"auto ({TARGET_ENTROPY_FRACTION} log N)", [results[(task, "auto", s)] for s in args.seeds]))
+        lines += [row(f"alpha = {alpha}", [results[(task, alpha, s)] for s in args.seeds]) for alpha in GRID]
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,76 @@
+"""Checks of SAP's arguments: each bad value raises a ValueError that names the parameter."""
+
+import numpy as np
+from gymnasium import spaces
+
+PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
+RESAMPLING_MODES = ("random", "dpp", "none")
+TARGET_PRECISIONS = ("float32", "bfloat16")
+
+
+def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
+    """
+    :param ent_coef: a float > 0, ``"auto"`` or ``"auto_<initial value>"``
+    :return: the (initial) value of alpha, and whether it is learned
+    """
+    if isinstance(ent_coef, str):
+        if ent_coef == "auto":
+            return 1.0, True
+        if ent_coef.startswith("auto_"):
+            try:
+                initial_value = float(ent_coef[len("auto_") :])
+            except ValueError:
+                initial_value = -1.0
+            if initial_value > 0:
+                return initial_value, True
+        raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<float > 0>', got {ent_coef!r}")
+    if isinstance(ent_coef, bool) or not ent_coef > 0:
+        raise ValueError(f"ent_coef (alpha) must be a float > 0, got {ent_coef!r}")
+    return float(ent_coef), False
+
+
+def check_hyperparameters(
+    n_particles: int,
+    ent_coef: float | str,
+    target_entropy: float | str,
+    d_min: float,
+    sigma_max: float,
+    particle_update_interval: int,
+    particle_update: str,
+    resampling: str,
+    n_critics: int,
+    target_precision: str,
+    target_subset: int | None,
+) -> None:
+    """Raise a ValueError that names the parameter for each value SAP cannot run with."""
+    for name, value in (
+        ("n_particles", n_particles),
+        ("particle_update_interval", particle_update_interval),
+        ("n_critics", n_critics),
+    ):
+        if isinstance(value, bool) or int(value) != value or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    parse_ent_coef(ent_coef)
+    if not (target_entropy == "auto" or (isinstance(target_entropy, (int, float)) and not isinstance(target_entropy, bool))):
+        raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
+    if not d_min >= 0:
+        raise ValueError(f"d_min must be >= 0, got {d_min!r}")
+    if not sigma_max > 0:
+        raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
+    if particle_update not in PARTICLE_UPDATE_MODES:
+        raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
+    if resampling not in RESAMPLING_MODES:
+        raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
+    if target_precision not in TARGET_PRECISIONS:
+        raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
+    if target_subset is not None and (
+        isinstance(target_subset, bool) or int(target_subset) != target_subset or not 1 <= target_subset <= n_particles
+    ):
+        raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
+
+
+def check_action_space(action_space: spaces.Space | None) -> None:
+    if not isinstance(action_space, spaces.Box):
+        raise ValueError(f"SAP needs a continuous (Box) action space, got action_space={action_space}")
+    if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
+        raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")

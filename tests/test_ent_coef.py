@@ -1,0 +1,79 @@
+"""ent_coef="auto": a learned temperature that steers the particle softmax's entropy to its target."""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_sap import SAP
+from sb3_sap.sap.sap import TARGET_ENTROPY_FRACTION
+
+SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
+
+
+def test_auto_defaults():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", **SMALL)
+    assert model.policy.ent_coef_tensor.item() == pytest.approx(1.0)
+    assert model.target_entropy_value == pytest.approx(TARGET_ENTROPY_FRACTION * math.log(8))
+    assert SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.1", **SMALL).policy.ent_coef_tensor.item() == pytest.approx(0.1)
+
+
+@pytest.mark.parametrize("target_entropy, direction", [(0.0, -1), (math.log(8), +1)])
+def test_alpha_moves_towards_the_target_entropy(target_entropy, direction):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", target_entropy=target_entropy, seed=0, **SMALL)
+    model.learn(300)
+    alpha = model.policy.ent_coef_tensor.item()
+    # Entropy 0 can only be approached by a colder softmax, log N only by a hotter one.
+    assert (alpha - 0.5) * direction > 0
+    assert alpha == pytest.approx(model.log_ent_coef.exp().item())
+
+
+def test_alpha_settles_where_the_entropy_meets_its_target():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_entropy=1.0, seed=0, **SMALL)
+    model.learn(2500)
+    data = model.replay_buffer.sample(256)
+    with th.no_grad():
+        _, q_values = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
+        log_probs = th.log_softmax(q_values / model.policy.ent_coef_tensor, dim=-1)
+        entropy = -(log_probs.exp() * log_probs).sum(-1).mean().item()
+    assert entropy == pytest.approx(1.0, abs=0.35)
+
+
+def test_a_fixed_float_stays_fixed():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.3, seed=0, **SMALL)
+    model.learn(200)
+    assert model.log_ent_coef is None and model.ent_coef_optimizer is None
+    assert model.policy.ent_coef_tensor.item() == pytest.approx(0.3)
+
+
+def test_auto_save_load(tmp_path):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=1, **SMALL)
+    model.learn(200)
+    model.save(tmp_path / "auto.zip")
+    loaded = SAP.load(tmp_path / "auto.zip", env=model.get_env())
+    assert th.equal(loaded.log_ent_coef, model.log_ent_coef)
+    assert loaded.policy.ent_coef_tensor.item() == model.policy.ent_coef_tensor.item()
+    saved = model.ent_coef_optimizer.state_dict()["state"][0]
+    restored = loaded.ent_coef_optimizer.state_dict()["state"][0]
+    assert all(th.equal(th.as_tensor(saved[k]), th.as_tensor(restored[k])) for k in saved)
+    obs = np.stack([model.observation_space.sample() for _ in range(8)])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    loaded.learn(50, reset_num_timesteps=False)
+    assert loaded.log_ent_coef.requires_grad
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(ent_coef="auto_x"), "ent_coef"),
+        (dict(ent_coef="auto_-1"), "ent_coef"),
+        (dict(ent_coef="magic"), "ent_coef"),
+        (dict(ent_coef="auto", target_entropy=10.0), "target_entropy"),
+        (dict(ent_coef="auto", target_entropy=-0.1), "target_entropy"),
+        (dict(target_entropy="high"), "target_entropy"),
+    ],
+)
+def test_bad_ent_coef(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, **kwargs})
