@@ -1,0 +1,111 @@
+"""Export a trained SAP policy for an embedded controller: ONNX and TorchScript graphs with the particles baked in.
+
+The exported graph maps a batch of observations to deterministic actions in the environment's own bounds,
+``low + (argmax_i Q(s, mu_i) + 1) / 2 * (high - low)``: what ``model.predict(obs, deterministic=True)``
+returns, without SB3, gymnasium or this package at run time.
+"""
+
+import copy
+from pathlib import Path
+
+import torch as th
+from gymnasium import spaces
+from stable_baselines3.common.preprocessing import preprocess_obs
+from torch import nn
+
+from sb3_sap.sap.policies import ActionParticlePolicy
+from sb3_sap.sap.sap import SAP
+
+
+class DeterministicParticleActor(nn.Module):
+    """
+    A frozen, self-contained copy of SAP's deterministic policy. The action part of the first layer is
+    a constant once the particle means are fixed, so it is computed here once, per critic, and stored.
+
+    :param policy: the policy to freeze (``model.policy``)
+    """
+
+    def __init__(self, policy: ActionParticlePolicy) -> None:
+        super().__init__()
+        if not isinstance(policy.observation_space, spaces.Box):
+            raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
+        critic = copy.deepcopy(policy.critic).cpu().eval()
+        self.observation_space = policy.observation_space
+        self.normalize_images = critic.normalize_images
+        self.features_extractor = critic.features_extractor
+        self.state_layers = critic.state_layers
+        self.heads = critic.heads
+        means = policy.particles.means.detach().cpu().clone()
+        with th.no_grad():
+            action_parts = th.stack([layer(means) for layer in critic.action_layers])
+        self.register_buffer("means", means)
+        self.register_buffer("action_parts", action_parts)
+        self.register_buffer("low", th.as_tensor(policy.action_space.low, dtype=th.float32))
+        self.register_buffer("high", th.as_tensor(policy.action_space.high, dtype=th.float32))
+
+    def forward(self, observation: th.Tensor) -> th.Tensor:
+        """
+        :param observation: a batch of observations, shape ``(B, *obs_shape)``
+        :return: deterministic actions in the env's bounds, shape ``(B, D)``
+        """
+        features = self.features_extractor(preprocess_obs(observation, self.observation_space, self.normalize_images))
+        q_values = th.zeros(features.shape[0], self.means.shape[0], device=features.device)
+        for index, (state_layer, head) in enumerate(zip(self.state_layers, self.heads)):  # noqa: B905 (TorchScript)
+            hidden = state_layer(features).unsqueeze(1) + self.action_parts[index].unsqueeze(0)
+            q_values = q_values + head(hidden).squeeze(-1)
+        # The mean over critics, as the policy acts; dividing does not move the argmax.
+        actions = self.means[q_values.argmax(dim=1)]
+        return self.low + 0.5 * (actions + 1.0) * (self.high - self.low)
+
+
+def _actor(model: SAP | ActionParticlePolicy) -> DeterministicParticleActor:
+    policy = model.policy if isinstance(model, SAP) else model
+    return DeterministicParticleActor(policy).eval()
+
+
+def _example(actor: DeterministicParticleActor, batch: int = 2) -> th.Tensor:
+    return th.as_tensor(actor.observation_space.sample()[None].repeat(batch, axis=0), dtype=th.float32)
+
+
+def export_onnx(model: SAP | ActionParticlePolicy, path: str | Path, opset_version: int = 18) -> Path:
+    """
+    Write the deterministic policy as an ONNX graph: input ``observation`` ``(batch, *obs_shape)`` float32,
+    output ``action`` ``(batch, D)``, with a dynamic batch size. Needs the ``export`` extra (onnx, onnxscript).
+
+    :param model: a trained SAP model, or its policy
+    :param path: where to write the ``.onnx`` file
+    :param opset_version: ONNX opset
+    :return: the path written
+    """
+    actor = _actor(model)
+    path = Path(path)
+    batch = th.export.Dim("batch", min=1)
+    program = th.onnx.export(
+        actor,
+        (_example(actor),),
+        input_names=["observation"],
+        output_names=["action"],
+        dynamic_shapes=({0: batch},),
+        opset_version=opset_version,
+        dynamo=True,
+        external_data=False,
+        verbose=False,
+    )
+    program.save(str(path))
+    return path
+
+
+def export_torchscript(model: SAP | ActionParticlePolicy, path: str | Path) -> Path:
+    """
+    Write the deterministic policy as a TorchScript file, loadable with ``torch.jit.load`` alone.
+
+    :param model: a trained SAP model, or its policy
+    :param path: where to write the ``.pt`` file
+    :return: the path written
+    """
+    actor = _actor(model)
+    path = Path(path)
+    with th.no_grad():
+        scripted = th.jit.trace(actor, (_example(actor),), check_trace=False)
+    scripted.save(str(path))
+    return path
