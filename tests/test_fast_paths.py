@@ -27,13 +27,18 @@ def reference_target(model: SAP, data, noise: th.Tensor) -> th.Tensor:
         return data.rewards + (1 - data.dones) * model.gamma * value
 
 
+def model_target(model: SAP, data, noise: th.Tensor) -> th.Tensor:
+    """The target as the model computes it, through whichever path its options chose."""
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    return target
+
+
 def test_default_target_path_is_bitwise_the_reference():
     model = trained_model(n_critics=2)
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
-    with th.no_grad():
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
-    assert th.equal(target, reference_target(model, data, noise))
+    assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
 
 
 def test_bf16_target_is_within_its_stated_tolerance():
@@ -86,19 +91,15 @@ def test_full_subset_is_the_exact_target():
     model = trained_model(target_subset=16)
     data = model.replay_buffer.sample(8)
     noise = th.randn(16, 1)
-    with th.no_grad():
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
-    assert th.equal(target, reference_target(model, data, noise))
+    assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
 
 
 def test_compiled_target_matches_the_reference():
     model = trained_model(compile_target=True)
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
-    with th.no_grad():
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
     # Inductor fuses and reorders float32 arithmetic, so this path is close, not bitwise.
-    th.testing.assert_close(target, reference_target(model, data, noise), rtol=1e-5, atol=1e-5)
+    th.testing.assert_close(model_target(model, data, noise), reference_target(model, data, noise), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize(

@@ -189,7 +189,7 @@ class SAP(OffPolicyAlgorithm):
             seed=seed,
             support_multi_env=True,
             sde_support=False,
-            # Checked by _check_action_space, with a message that says what is wrong.
+            # Checked by check_action_space, with a message that says what is wrong.
             supported_action_spaces=None,
         )
         self.particle_learning_rate = particle_learning_rate
