@@ -2,7 +2,8 @@
 what SAP's fast-path options do to the return.
 
 Usage: ``python benchmarks/throughput.py speed [--rounds 5] [--steps 200]`` and
-``python benchmarks/throughput.py returns [--seeds 0 1 2]``. Each part rewrites its own section of
+``python benchmarks/throughput.py returns [--seeds 0 1 2]`` and ``python benchmarks/throughput.py profile``.
+Each part rewrites its own section of
 ``benchmarks/results/throughput.md``.
 
 speed:
@@ -184,9 +185,64 @@ def returns(args: argparse.Namespace) -> list[str]:
     return lines
 
 
+def profile(args: argparse.Namespace) -> list[str]:
+    """Where one SAP N=128 step goes: each phase of ``train()`` and of acting, timed on its own."""
+    base = load_hyperparams(ENV_ID)
+    base.pop("n_timesteps")
+    lines = [
+        "## Where a SAP step goes (N = 128)",
+        "",
+        f"Command: `{command_line()}`  ",
+        f"Machine: {machine_description()}  ",
+        "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,",
+        "so its share per environment step is a hundredth of its time.",
+        "",
+        "| phase (ms) | exact | bf16 + compile |",
+        "|---|---|---|",
+    ]
+    columns = []
+    for option in ({}, {"target_precision": "bfloat16", "compile_target": True}):
+        model = SAP(env=gym.make(ENV_ID), seed=0, device="cpu", **{**base, **option, "learning_starts": 200})
+        model.learn(400)
+        data = model.replay_buffer.sample(model.batch_size)
+        obs = model.observation_space.sample()
+
+        def critic_step(model: SAP = model, data: Any = data) -> None:
+            target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
+            loss = sum(((q - target) ** 2).mean() for q in model.critic(data.observations, data.actions))
+            model.critic.optimizer.zero_grad()
+            loss.backward()  # type: ignore[union-attr]
+            model.critic.optimizer.step()
+
+        phases = {
+            "soft target (B x N Q_target)": lambda model=model, data=data: model.soft_target(
+                data.rewards, data.dones, data.next_observations, model.gamma
+            ),
+            "critic update, target included": critic_step,
+            "acting: predict(1 obs)": lambda model=model, obs=obs: model.predict(obs),
+            "particle step (every 100 steps)": lambda model=model, data=data: model._update_particles(data.observations),
+        }
+        column = {}
+        rates = [time_training(model, 100) for _ in range(3)]
+        column["whole env step (learn(100) / 100)"] = 1e3 / statistics.median(rates)
+        for name, phase in phases.items():
+            for _ in range(5):
+                phase()
+            times = []
+            for _ in range(50):
+                start = time.perf_counter()
+                phase()
+                times.append(time.perf_counter() - start)
+            column[name] = statistics.median(times) * 1e3
+        columns.append(column)
+    for name in columns[0]:
+        lines.append(f"| {name} | {columns[0][name]:.2f} | {columns[1][name]:.2f} |")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("part", choices=["speed", "returns"])
+    parser.add_argument("part", choices=["speed", "returns", "profile"])
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--learning-starts", type=int, default=1000)
@@ -196,7 +252,7 @@ def main() -> None:
     parser.add_argument("--cheetah-steps", type=int, default=20_000)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
     args = parser.parse_args()
-    lines = speed(args) if args.part == "speed" else returns(args)
+    lines = {"speed": speed, "returns": returns, "profile": profile}[args.part](args)
     write_section(args.out, args.part, lines)
     print("\n".join(lines))
 
