@@ -24,11 +24,13 @@ import argparse
 import re
 import statistics
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch as th
 from common import command_line, machine_description, zoo_hyperparams
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
@@ -104,6 +106,7 @@ def option_params(option: dict[str, Any], n_particles: int) -> dict[str, Any]:
 
 
 def seeded_return(env_id: str, option: dict[str, Any], seed: int, timesteps: int | None, episodes: int) -> float:
+    th.set_num_threads(1)  # runs go side by side, one per core
     params = load_hyperparams(env_id)
     n_timesteps = int(timesteps if timesteps is not None else params.pop("n_timesteps"))
     params.pop("n_timesteps", None)
@@ -166,7 +169,7 @@ def returns(args: argparse.Namespace) -> list[str]:
         "## What each fast path does to the return",
         "",
         f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()}  ",
+        f"Machine: {machine_description()}; {args.workers} runs side by side, 1 thread each  ",
         f"Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, mean of 10 deterministic episodes. "
         f"HalfCheetah-v4: sap.yml with N = 128, {args.cheetah_steps} steps (10k of them warm-up), "
         f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes.",
@@ -174,9 +177,23 @@ def returns(args: argparse.Namespace) -> list[str]:
         "| option | Pendulum-v1 per seed | Pendulum-v1 mean | HalfCheetah-v4 per seed | HalfCheetah-v4 mean |",
         "|---|---|---|---|---|",
     ]
-    for name, option in OPTIONS.items():
-        pendulum = [seeded_return("Pendulum-v1", option, seed, None, 10) for seed in args.seeds]
-        cheetah = [seeded_return(ENV_ID, option, seed, args.cheetah_steps, 3) for seed in args.cheetah_seeds]
+    with ProcessPoolExecutor(args.workers) as pool:
+        jobs = {
+            (name, "pendulum", seed): pool.submit(seeded_return, "Pendulum-v1", option, seed, None, 10)
+            for name, option in OPTIONS.items()
+            for seed in args.seeds
+        }
+        jobs.update(
+            {
+                (name, "cheetah", seed): pool.submit(seeded_return, ENV_ID, option, seed, args.cheetah_steps, 3)
+                for name, option in OPTIONS.items()
+                for seed in args.cheetah_seeds
+            }
+        )
+        results = {key: job.result() for key, job in jobs.items()}
+    for name in OPTIONS:
+        pendulum = [results[(name, "pendulum", seed)] for seed in args.seeds]
+        cheetah = [results[(name, "cheetah", seed)] for seed in args.cheetah_seeds]
         lines.append(
             f"| {name} | {', '.join(f'{r:.0f}' for r in pendulum)} | {np.mean(pendulum):.0f} | "
             f"{', '.join(f'{r:.0f}' for r in cheetah)} | {np.mean(cheetah):.0f} |"
@@ -250,6 +267,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--cheetah-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--cheetah-steps", type=int, default=20_000)
+    parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
     args = parser.parse_args()
     lines = {"speed": speed, "returns": returns, "profile": profile}[args.part](args)
