@@ -26,8 +26,10 @@ from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
-# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N.
-# Chosen by benchmarks/ent_coef_auto.py (benchmarks/results/ent_coef_auto.md).
+# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N, so that
+# it scales with N. benchmarks/ent_coef_auto.py (benchmarks/results/ent_coef_auto.md) tried 0.25, 0.5 and
+# 0.75 on Pendulum-v1: their mean returns lay within 2 of each other, far inside the seed spread, so the
+# middle one stands; a task that tells them apart would be the next measurement.
 TARGET_ENTROPY_FRACTION = 0.5
 
 
