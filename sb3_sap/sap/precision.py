@@ -37,12 +37,13 @@ class BF16ParticleQ:
     def __init__(self, critic: ParticleCritic, compile: bool = False) -> None:
         self.critic = critic
         self._fused = _fused_linear_relu_available(critic.device)
-        self._compiled = compile
         if compile:
             # The matrix products stay with oneDNN; inductor fuses the memory-bound passes around them.
             self._first = th.compile(_first_layer_bf16, dynamic=False)
             self._last = th.compile(_last_layer_fp32, dynamic=False)
-        self.layers: list[list[tuple[th.Tensor, th.Tensor, bool]]] = []
+        else:
+            self._first, self._last = self._first_layer_eager, self._last_layer_eager
+        self.layers: list[list[tuple[th.Tensor, th.Tensor]]] = []
         self._sources: list[th.Tensor] = []
         self._copies: list[th.Tensor] = []
         for head in critic.heads:
@@ -70,6 +71,19 @@ class BF16ParticleQ:
             return th.ops.mkldnn._linear_pointwise(hidden, weight, bias, "relu", [], "")
         return F.linear(hidden, weight, bias).relu_()
 
+    def _first_layer_eager(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
+        """``_first_layer_bf16`` without a compiler: add and ReLU in a float32 workspace, then one cast."""
+        n_states, n_particles, width = state_part.shape[0], action_part.shape[0], state_part.shape[1]
+        first = self.critic._workspace("first", (n_states, n_particles, width), state_part)
+        th.add(state_part.unsqueeze(1), action_part.unsqueeze(0), out=first)
+        hidden = self.critic._workspace("first_bf16", (n_states * n_particles, width), first.new_empty((), dtype=th.bfloat16))
+        return hidden.copy_(first.relu_().view(hidden.shape))
+
+    def _last_layer_eager(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        """``_last_layer_fp32`` without a compiler: one cast into a float32 workspace, then the product."""
+        hidden32 = self.critic._workspace("last_input", hidden.shape, weight).copy_(hidden)
+        return th.addmm(bias, hidden32, weight.t())
+
     @th.no_grad()
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
@@ -77,31 +91,14 @@ class BF16ParticleQ:
         :param particles: actions shared by all states, shape ``(N, D)``, float32
         :return: float32 Q-values of shape ``(n_critics, B, N)``
         """
-        if self._compiled:
-            q_list = []
-            for state_layer, action_layer, layers, head in zip(
-                self.critic.state_layers, self.critic.action_layers, self.layers, self.critic.heads, strict=True
-            ):
-                hidden = self._first(state_layer(features), action_layer(particles))
-                for weight, bias in layers:
-                    hidden = self._linear_relu(hidden, weight, bias)
-                q_list.append(self._last(hidden, head[-1].weight, head[-1].bias).view(features.shape[0], -1))
-            return th.stack(q_list)
-        n_states, n_particles = features.shape[0], particles.shape[0]
-        q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
+        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[0])
         for index, (state_layer, action_layer, layers, head) in enumerate(
             zip(self.critic.state_layers, self.critic.action_layers, self.layers, self.critic.heads, strict=True)
         ):
-            shape = (n_states * n_particles, state_layer.out_features)
-            first = self.critic._workspace("first", (n_states, n_particles, shape[1]), features)
-            th.add(state_layer(features).unsqueeze(1), action_layer(particles).unsqueeze(0), out=first)
-            hidden = self.critic._workspace("first_bf16", shape, first.new_empty((), dtype=th.bfloat16))
-            hidden.copy_(first.relu_().view(shape))
+            hidden = self._first(state_layer(features), action_layer(particles))
             for weight, bias in layers:
                 hidden = self._linear_relu(hidden, weight, bias)
-            last = head[-1]
-            hidden32 = self.critic._workspace("last_input", hidden.shape, features).copy_(hidden)
-            q_values[index] = th.addmm(last.bias, hidden32, last.weight.t()).view(n_states, n_particles)
+            q_values[index] = self._last(hidden, head[-1].weight, head[-1].bias).view(q_values.shape[1:])
         return q_values
 
 
