@@ -29,6 +29,14 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+
+
+def _is_whole_number(value: object) -> bool:
+    return _is_number(value) and float(value) == int(value)  # type: ignore[arg-type]
+
+
 def check_hyperparameters(
     n_particles: int,
     ent_coef: float | str,
@@ -48,14 +56,14 @@ def check_hyperparameters(
         ("particle_update_interval", particle_update_interval),
         ("n_critics", n_critics),
     ):
-        if isinstance(value, bool) or int(value) != value or value < 1:
+        if not _is_whole_number(value) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     parse_ent_coef(ent_coef)
-    if not (target_entropy == "auto" or (isinstance(target_entropy, (int, float)) and not isinstance(target_entropy, bool))):
+    if not (target_entropy == "auto" or _is_number(target_entropy)):
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
-    if not d_min >= 0:
+    if not _is_number(d_min) or not d_min >= 0:
         raise ValueError(f"d_min must be >= 0, got {d_min!r}")
-    if not sigma_max > 0:
+    if not _is_number(sigma_max) or not sigma_max > 0:
         raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
     if particle_update not in PARTICLE_UPDATE_MODES:
         raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
@@ -63,9 +71,7 @@ def check_hyperparameters(
         raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
     if target_precision not in TARGET_PRECISIONS:
         raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
-    if target_subset is not None and (
-        isinstance(target_subset, bool) or int(target_subset) != target_subset or not 1 <= target_subset <= n_particles
-    ):
+    if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
         raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
 
 
