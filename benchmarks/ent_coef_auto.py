@@ -49,15 +49,17 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS), help="tasks of part 2")
+    parser.add_argument("--no-fraction-sweep", action="store_true", help="skip part 1")
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ent_coef_auto.md")
     args = parser.parse_args()
 
     jobs = {}
     with ProcessPoolExecutor(args.workers) as pool:
-        for fraction in FRACTIONS:
+        for fraction in () if args.no_fraction_sweep else FRACTIONS:
             for seed in args.seeds:
                 jobs[("fraction", fraction, seed)] = pool.submit(run, "Pendulum-v1", "auto", fraction, seed)
-        for task in TASKS:
+        for task in args.tasks:
             for seed in args.seeds:
                 jobs[(task, "auto", seed)] = pool.submit(run, task, "auto", None, seed)
                 for alpha in GRID:
@@ -73,14 +75,17 @@ def main() -> None:
         f"Budget: sap.yml's Pendulum-v1 entry (N = 16, 10k steps) on each task; seeds {args.seeds}; "
         "mean of 10 deterministic evaluation episodes.",
         "",
-        '## 1. Default of target_entropy: a fraction of log N (Pendulum-v1, ent_coef="auto")',
-        "",
-        *header,
-        *[row(f"{f} log N", [results[("fraction", f, s)] for s in args.seeds]) for f in FRACTIONS],
-        "",
-        f"Chosen default: TARGET_ENTROPY_FRACTION = {TARGET_ENTROPY_FRACTION}.",
     ]
-    for task in TASKS:
+    if not args.no_fraction_sweep:
+        lines += [
+            '## 1. Default of target_entropy: a fraction of log N (Pendulum-v1, ent_coef="auto")',
+            "",
+            *header,
+            *[row(f"{f} log N", [results[("fraction", f, s)] for s in args.seeds]) for f in FRACTIONS],
+            "",
+            f"Chosen default: TARGET_ENTROPY_FRACTION = {TARGET_ENTROPY_FRACTION}.",
+        ]
+    for task in args.tasks:
         lines += ["", f"## 2. {task}: auto against fixed alpha", "", *header]
         lines.append(row(f"auto ({TARGET_ENTROPY_FRACTION} log N)", [results[(task, "auto", s)] for s in args.seeds]))
         lines += [row(f"alpha = {alpha}", [results[(task, alpha, s)] for s in args.seeds]) for alpha in GRID]
