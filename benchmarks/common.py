@@ -9,6 +9,8 @@ import numpy as np
 import torch as th
 import yaml
 
+from sb3_sap.hyperparams import parse_policy_kwargs
+
 
 def machine_description() -> str:
     cpu = platform.processor() or platform.machine()
@@ -37,8 +39,7 @@ def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
     params = dict(yaml.safe_load(path.read_text())[env_id])
     params.pop("n_timesteps", None)
     policy = params.pop("policy")
-    if isinstance(params.get("policy_kwargs"), str):
-        params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict})
+    parse_policy_kwargs(params)
     noise_type, noise_std = params.pop("noise_type", None), params.pop("noise_std", None)
     if noise_type == "normal":
         # HalfCheetah's action space has 6 dimensions.

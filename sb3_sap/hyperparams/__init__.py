@@ -19,8 +19,17 @@ def load_hyperparams(env_id: str) -> dict[str, Any]:
     table = yaml.safe_load(HYPERPARAMS_PATH.read_text())
     if env_id not in table and "default" not in table:
         raise KeyError(f"No hyperparameters for env_id={env_id!r} in {HYPERPARAMS_PATH}, and no 'default' entry")
-    params = dict(table.get(env_id, table.get("default")))
+    return parse_policy_kwargs(dict(table.get(env_id, table.get("default"))))
+
+
+def parse_policy_kwargs(params: dict[str, Any]) -> dict[str, Any]:
+    """
+    rl-zoo3 writes ``policy_kwargs`` as a Python expression (``"dict(net_arch=[64, 64])"``); evaluate it,
+    with no builtins but ``dict``, in place.
+
+    :param params: one entry of an rl-zoo3 hyperparameter file
+    :return: the same dict
+    """
     if isinstance(params.get("policy_kwargs"), str):
-        # rl-zoo3 writes policy_kwargs as a Python expression; evaluate it with no builtins but dict.
         params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict})
     return params

@@ -89,6 +89,18 @@ class ParticleCritic(BaseModel):
             buffer = self._workspaces[name] = like.new_empty(shape)
         return buffer
 
+    def first_layer_sum(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
+        """
+        The first layer before its activation, ``W_s phi(s_b) + b + W_a a_i`` for every pair, written into
+        a workspace that is kept between calls (no autograd).
+
+        :param state_part: ``state_layer(features)``, shape ``(B, H)``
+        :param action_part: ``action_layer(particles)``, shape ``(N, H)``
+        :return: shape ``(B, N, H)``, valid until the next call
+        """
+        first = self._workspace("first", (state_part.shape[0], action_part.shape[0], state_part.shape[1]), state_part)
+        return th.add(state_part.unsqueeze(1), action_part.unsqueeze(0), out=first)
+
     @th.no_grad()
     def q_particles_inference(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
@@ -105,8 +117,7 @@ class ParticleCritic(BaseModel):
         for index, (state_layer, action_layer, head) in enumerate(
             zip(self.state_layers, self.action_layers, self.heads, strict=True)
         ):
-            first = self._workspace("first", (n_states, n_particles, state_layer.out_features), features)
-            th.add(state_layer(features).unsqueeze(1), action_layer(particles).unsqueeze(0), out=first)
+            first = self.first_layer_sum(state_layer(features), action_layer(particles))
             hidden = first.view(n_states * n_particles, -1)
             for position, module in enumerate(head[:-1]):
                 if isinstance(module, nn.Linear):

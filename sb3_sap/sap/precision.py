@@ -73,11 +73,10 @@ class BF16ParticleQ:
 
     def _first_layer_eager(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
         """``_first_layer_bf16`` without a compiler: add and ReLU in a float32 workspace, then one cast."""
-        n_states, n_particles, width = state_part.shape[0], action_part.shape[0], state_part.shape[1]
-        first = self.critic._workspace("first", (n_states, n_particles, width), state_part)
-        th.add(state_part.unsqueeze(1), action_part.unsqueeze(0), out=first)
-        hidden = self.critic._workspace("first_bf16", (n_states * n_particles, width), first.new_empty((), dtype=th.bfloat16))
-        return hidden.copy_(first.relu_().view(hidden.shape))
+        first = self.critic.first_layer_sum(state_part, action_part)
+        shape = (first.shape[0] * first.shape[1], first.shape[2])
+        hidden = self.critic._workspace("first_bf16", shape, first.new_empty((), dtype=th.bfloat16))
+        return hidden.copy_(first.relu_().view(shape))
 
     def _last_layer_eager(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
         """``_last_layer_fp32`` without a compiler: one cast into a float32 workspace, then the product."""
