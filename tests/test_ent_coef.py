@@ -29,15 +29,47 @@ def test_alpha_moves_towards_the_target_entropy(target_entropy, direction):
     assert alpha == pytest.approx(model.log_ent_coef.exp().item())
 
 
-def test_alpha_settles_where_the_entropy_meets_its_target():
+def acting_entropy(model: SAP, n_states: int = 256) -> float:
+    """The entropy of the acting policy, from scratch: online critic, online particles, states of the buffer."""
+    observations = model.replay_buffer.sample(n_states).observations
+    with th.no_grad():
+        features = model.critic.extract_features(observations, model.critic.features_extractor)
+        actions, _ = model.particles.sample()
+        q_values = model.critic.q_particles(features, actions).mean(dim=0)
+        log_probs = th.log_softmax(q_values / model.policy.ent_coef_tensor, dim=-1)
+    return -(log_probs.exp() * log_probs).sum(-1).mean().item()
+
+
+def test_alpha_settles_where_the_acting_entropy_meets_its_target():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_entropy=1.0, seed=0, **SMALL)
     model.learn(2500)
-    data = model.replay_buffer.sample(256)
+    assert acting_entropy(model) == pytest.approx(1.0, abs=0.35)
+
+
+def test_policy_entropy_is_the_acting_policys():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, target_precision="float32", **SMALL)
+    model.learn(200)
+    data = model.replay_buffer.sample(64)
+    th.manual_seed(5)
+    got = model.policy_entropy(data.observations).item()
+    th.manual_seed(5)
     with th.no_grad():
-        _, q_values = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
-        log_probs = th.log_softmax(q_values / model.policy.ent_coef_tensor, dim=-1)
-        entropy = -(log_probs.exp() * log_probs).sum(-1).mean().item()
-    assert entropy == pytest.approx(1.0, abs=0.35)
+        features = model.critic.extract_features(data.observations, model.critic.features_extractor)
+        actions, _ = model.particles.sample()
+        probs = th.softmax(model.critic.q_particles(features, actions).mean(dim=0) / model.policy.ent_coef_tensor, dim=-1)
+    expected = -(probs * probs.log()).sum(-1).mean().item()
+    assert got == pytest.approx(expected, rel=1e-5)
+
+
+def test_alpha_settles_with_a_target_subset():
+    """The entropy target is 0.5 log N; on a subset of K = 4 of N = 64 particles the softmax could reach at most
+    log 4 < 0.5 log 64, and alpha would rise without limit. The acting policy spans all N."""
+    params = {**SMALL, "n_particles": 64}
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_subset=4, seed=0, **params)
+    model.learn(2500)
+    alpha = model.policy.ent_coef_tensor.item()
+    assert math.isfinite(alpha) and alpha < 2.0, f"alpha = {alpha}"
+    assert acting_entropy(model) == pytest.approx(model.target_entropy_value, abs=0.35)
 
 
 def test_a_fixed_float_stays_fixed():

@@ -12,7 +12,14 @@ from sb3_sap.sap.policies import soft_value
 
 def trained_model(**kwargs) -> SAP:
     env = IdentityEnvBox(low=-1.0, high=1.0, ep_length=20)
-    params = dict(n_particles=16, learning_starts=10, batch_size=32, policy_kwargs=dict(net_arch=[64, 48, 32]), seed=0)
+    params = dict(
+        n_particles=16,
+        learning_starts=10,
+        batch_size=32,
+        policy_kwargs=dict(net_arch=[64, 48, 32]),
+        seed=0,
+        target_precision="float32",
+    )
     model = SAP("MlpPolicy", env, **{**params, **kwargs})
     model.learn(60)
     return model
@@ -56,17 +63,46 @@ def test_bf16_target_is_within_its_stated_tolerance():
     assert not th.equal(target, expected)  # it really ran in bfloat16
 
 
-def test_bf16_copy_follows_the_polyak_updates():
+def test_bf16_copy_is_refreshed_by_every_polyak_update():
     model = trained_model(target_precision="bfloat16")
-    before = [w.clone() for w in model._bf16_target._copies]
-    model.learn(30, reset_num_timesteps=False)
-    data = model.replay_buffer.sample(8)
-    with th.no_grad():
-        model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
-    after = model._bf16_target._copies
+    evaluator = model.target_evaluator
+    before = [w.clone() for w in evaluator._copies]
+    # One gradient step: one Polyak update, and the copy must follow it at once (no soft_target call between).
+    model.train(gradient_steps=1, batch_size=8)
+    after = evaluator._copies
     assert any(not th.equal(a, b) for a, b in zip(before, after, strict=True))
-    for copy, source in zip(after, model._bf16_target._sources, strict=True):
+    for copy, source in zip(after, evaluator._sources, strict=True):
         assert th.equal(copy, source.detach().to(th.bfloat16))
+
+
+@pytest.mark.parametrize("n_critics", [1, 2])
+def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
+    from sb3_sap.sap.evaluation import ParticleQEvaluator
+
+    model = trained_model(n_critics=n_critics, policy_kwargs=dict(net_arch=[40, 30, 20]))
+    evaluator = ParticleQEvaluator(model.critic)
+    features = th.randn(17, 1)
+    particles = th.rand(16, 1) * 2 - 1
+    with th.no_grad():
+        expected = model.critic.q_particles(features, particles)
+        for _ in range(2):  # the second call reuses the workspaces
+            assert th.equal(evaluator(features, particles), expected)
+        # Another batch size gets new workspaces, and is still exact.
+        assert th.equal(evaluator(features[:5], particles), model.critic.q_particles(features[:5], particles))
+
+
+@pytest.mark.parametrize("block_bytes", [1, 4096, 1 << 30])
+def test_bf16_blocks_do_not_change_the_values(monkeypatch, block_bytes):
+    """Blocking only reorders memory traffic: one state per block, a few, or all at once give the same Q (up to the
+    float32 rounding of the last layer, whose product may sum in another order for another number of rows)."""
+    from sb3_sap.sap import evaluation
+
+    model = trained_model(target_precision="bfloat16", n_critics=2)
+    features = th.randn(37, 1)
+    particles = th.rand(16, 1) * 2 - 1
+    expected = model.target_evaluator(features, particles)
+    monkeypatch.setattr(evaluation, "BLOCK_BYTES", block_bytes)
+    th.testing.assert_close(model.target_evaluator(features, particles), expected, rtol=1e-6, atol=1e-7)
 
 
 def test_subset_target_is_the_reference_on_the_subset_plus_log_n_over_k():

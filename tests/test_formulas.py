@@ -23,6 +23,8 @@ from sb3_sap.sap.policies import soft_value, softmax_entropy
 def make_model(**kwargs) -> SAP:
     env = IdentityEnvBox(low=-2.0, high=2.0, ep_length=20)
     defaults = dict(n_particles=7, learning_starts=0, batch_size=5, policy_kwargs=dict(net_arch=[16, 8]), seed=3)
+    # The formulas are checked on the exact path; test_fast_paths.py checks the others against it.
+    defaults["target_precision"] = "float32"
     defaults.update(kwargs)
     return SAP("MlpPolicy", env, **defaults)
 
@@ -345,18 +347,3 @@ def test_factorised_q_is_the_concatenated_q(n_critics):
     pairs = model.critic(obs, particles[:1].expand(13, 1))
     for k in range(n_critics):
         th.testing.assert_close(pairs[k].squeeze(-1), got[k, :, 0], rtol=1e-5, atol=1e-6)
-
-
-@pytest.mark.parametrize("n_critics", [1, 2])
-def test_inference_q_is_bitwise_the_reference_q(n_critics):
-    model = make_model(n_critics=n_critics, n_particles=33, policy_kwargs=dict(net_arch=[40, 30, 20]))
-    features = th.randn(17, 1)
-    particles = th.rand(33, 1) * 2 - 1
-    with th.no_grad():
-        expected = model.critic.q_particles(features, particles)
-        for _ in range(2):  # the second call reuses the workspaces
-            assert th.equal(model.critic.q_particles_inference(features, particles), expected)
-        # Another batch size gets new workspaces, and is still exact.
-        assert th.equal(
-            model.critic.q_particles_inference(features[:5], particles), model.critic.q_particles(features[:5], particles)
-        )

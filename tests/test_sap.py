@@ -215,7 +215,7 @@ def test_get_set_parameters_and_set_env():
         (dict(n_particles=2.5), "n_particles"),
         (dict(n_particles="many"), "n_particles"),
         (dict(d_min="far"), "d_min"),
-        (dict(sigma_max=None), "sigma_max"),
+        (dict(sigma_max="wide"), "sigma_max"),
         (dict(target_subset=2.5), "target_subset"),
         (dict(ent_coef=0.0), "ent_coef"),
         (dict(ent_coef=-1.0), "ent_coef"),

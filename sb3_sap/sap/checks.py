@@ -1,11 +1,16 @@
 """Checks of SAP's arguments: each bad value raises a ValueError that names the parameter."""
 
+from typing import Any
+
 import numpy as np
 from gymnasium import spaces
 
+from sb3_sap.sap.precision import TARGET_PRECISIONS
+
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
-TARGET_PRECISIONS = ("float32", "bfloat16")
+# What the policy is built with, and the value each takes when neither route gives it.
+POLICY_SETTING_DEFAULTS: dict[str, Any] = {"n_particles": 128, "sigma_max": 0.1, "n_critics": 1}
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -29,6 +34,28 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
+def resolve_policy_settings(policy_kwargs: dict[str, Any], **arguments: Any) -> dict[str, Any]:
+    """
+    Settings that reach the policy by two routes: an argument of ``SAP`` and a key of ``policy_kwargs``
+    (where SAC and TQC users, and rl-zoo3 files, put ``n_critics``). Each is read from whichever route gives
+    it; an argument left at ``None`` gives nothing, and a setting that neither gives takes its default
+    (``POLICY_SETTING_DEFAULTS``). Two routes that disagree raise, naming both.
+
+    :param policy_kwargs: the caller's ``policy_kwargs``
+    :param arguments: the same settings as ``SAP``'s arguments (``None``: not given)
+    :return: every setting's one value
+    """
+    resolved = {}
+    for name, argument in arguments.items():
+        if name in policy_kwargs and argument is not None and policy_kwargs[name] != argument:
+            raise ValueError(
+                f"{name}={argument!r} and policy_kwargs[{name!r}]={policy_kwargs[name]!r} disagree: give {name} in one place"
+            )
+        value = argument if argument is not None else policy_kwargs.get(name)
+        resolved[name] = POLICY_SETTING_DEFAULTS.get(name) if value is None else value
+    return resolved
+
+
 def _is_number(value: object) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
@@ -39,7 +66,6 @@ def _is_whole_number(value: object) -> bool:
 
 def check_hyperparameters(
     n_particles: int,
-    ent_coef: float | str,
     target_entropy: float | str,
     d_min: float,
     sigma_max: float,
@@ -49,6 +75,7 @@ def check_hyperparameters(
     n_critics: int,
     target_precision: str,
     target_subset: int | None,
+    compile_target: bool,
 ) -> None:
     """Raise a ValueError that names the parameter for each value SAP cannot run with."""
     for name, value in (
@@ -58,7 +85,6 @@ def check_hyperparameters(
     ):
         if not _is_whole_number(value) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    parse_ent_coef(ent_coef)
     if not (target_entropy == "auto" or _is_number(target_entropy)):
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
     if not _is_number(d_min) or not d_min >= 0:
@@ -71,6 +97,8 @@ def check_hyperparameters(
         raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
     if target_precision not in TARGET_PRECISIONS:
         raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
+    if not isinstance(compile_target, bool):
+        raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
     if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
         raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
 

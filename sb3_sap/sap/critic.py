@@ -1,7 +1,5 @@
 """The Q network of SAP, with a first layer split into a state part and an action part."""
 
-from typing import Any
-
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
@@ -16,6 +14,7 @@ class ParticleCritic(BaseModel):
     stored as ``W_s phi(s) + b`` plus ``W_a a``, which is the same function. It lets ``q_particles``
     evaluate B states against N shared particles with the state part computed once per state and the
     action part once per particle, instead of pushing B x N concatenated rows through the first layer.
+    ``q_particles`` is the reference; ``evaluation.ParticleQEvaluator`` computes it faster without autograd.
 
     :param observation_space: observation space
     :param action_space: action space
@@ -65,7 +64,6 @@ class ParticleCritic(BaseModel):
             self.state_layers.append(state_layer)
             self.action_layers.append(action_layer)
             self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
-        self._workspaces: dict[str, th.Tensor] = {}
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """
@@ -78,59 +76,6 @@ class ParticleCritic(BaseModel):
             head(state_layer(features) + action_layer(actions))
             for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
         )
-
-    def __getstate__(self) -> dict[str, Any]:
-        # Workspaces are scratch memory, not state.
-        return {**super().__getstate__(), "_workspaces": {}}
-
-    def _workspace(self, name: str, shape: tuple[int, ...], like: th.Tensor) -> th.Tensor:
-        buffer = self._workspaces.get(name)
-        if buffer is None or buffer.shape != shape or buffer.dtype != like.dtype or buffer.device != like.device:
-            buffer = self._workspaces[name] = like.new_empty(shape)
-        return buffer
-
-    def first_layer_sum(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
-        """
-        The first layer before its activation, ``W_s phi(s_b) + b + W_a a_i`` for every pair, written into
-        a workspace that is kept between calls (no autograd).
-
-        :param state_part: ``state_layer(features)``, shape ``(B, H)``
-        :param action_part: ``action_layer(particles)``, shape ``(N, H)``
-        :return: shape ``(B, N, H)``, valid until the next call
-        """
-        first = self._workspace("first", (state_part.shape[0], action_part.shape[0], state_part.shape[1]), state_part)
-        return th.add(state_part.unsqueeze(1), action_part.unsqueeze(0), out=first)
-
-    @th.no_grad()
-    def q_particles_inference(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """
-        ``q_particles`` without autograd, bit for bit: the same kernels in the same order, but each
-        B x N activation is written into a buffer that is kept between calls. On the CPU, a fresh tensor of
-        that size costs as much as the matrix product that fills it (the pages are faulted in every time).
-
-        :param features: extracted features, shape ``(B, F)``
-        :param particles: actions shared by all states, shape ``(N, D)``
-        :return: Q-values of shape ``(n_critics, B, N)``, a new tensor
-        """
-        n_states, n_particles = features.shape[0], particles.shape[0]
-        q_values = features.new_empty(self.n_critics, n_states, n_particles)
-        for index, (state_layer, action_layer, head) in enumerate(
-            zip(self.state_layers, self.action_layers, self.heads, strict=True)
-        ):
-            first = self.first_layer_sum(state_layer(features), action_layer(particles))
-            hidden = first.view(n_states * n_particles, -1)
-            for position, module in enumerate(head[:-1]):
-                if isinstance(module, nn.Linear):
-                    output = self._workspace(f"linear{position}", (hidden.shape[0], module.out_features), hidden)
-                    # The kernel that nn.Linear itself runs on a 2-D input with a bias.
-                    hidden = th.addmm(module.bias, hidden, module.weight.t(), out=output)
-                elif isinstance(module, nn.ReLU):
-                    hidden = hidden.relu_()
-                else:
-                    hidden = module(hidden)
-            last = head[-1]
-            q_values[index] = th.addmm(last.bias, hidden, last.weight.t()).view(n_states, n_particles)
-        return q_values
 
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """

@@ -15,6 +15,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.evaluation import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
 
 
@@ -125,6 +126,8 @@ class ActionParticlePolicy(BasePolicy):
         )
         # A buffer, so that alpha travels with the weights (save, load, get_parameters).
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
+        # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
+        self.q_evaluator = ParticleQEvaluator(self.critic)
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
@@ -161,16 +164,14 @@ class ActionParticlePolicy(BasePolicy):
 
     def particle_q_values(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
-        The Q-values the policy acts on: the mean over the critics (the only one when ``n_critics=1``).
+        The Q-values the policy acts on: the mean over the critics (the only one when ``n_critics=1``),
+        differentiable with respect to the particles (the particle step's objective).
 
         :param features: extracted features, shape ``(B, F)``
         :param particles: actions shared by all states, shape ``(N, D)``
         :return: Q-values of shape ``(B, N)``
         """
-        if th.is_grad_enabled():
-            return self.critic.q_particles(features, particles).mean(dim=0)
-        # Bit for bit the same values, without a fresh allocation for each large activation.
-        return self.critic.q_particles_inference(features, particles).mean(dim=0)
+        return self.critic.q_particles(features, particles).mean(dim=0)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
@@ -183,10 +184,10 @@ class ActionParticlePolicy(BasePolicy):
         features = self.critic.extract_features(observation, self.critic.features_extractor)
         if deterministic:
             actions = self.particles.means
-            index = self.particle_q_values(features, actions).argmax(dim=1)
+            index = self.q_evaluator(features, actions).mean(dim=0).argmax(dim=1)
         else:
             actions, _ = self.particles.sample()
-            probs = th.softmax(self.particle_q_values(features, actions) / self.ent_coef_tensor, dim=-1)
+            probs = th.softmax(self.q_evaluator(features, actions).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
         return actions[index]
 

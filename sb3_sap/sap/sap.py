@@ -1,27 +1,25 @@
 """Soft Action Particle (SAP, Kang, Lee and Oh, IROS 2019) as an SB3 off-policy algorithm."""
 
-import io
 import math
-import pathlib
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
-from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
-from sb3_sap.sap.checks import check_action_space, check_hyperparameters, parse_ent_coef
+from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
+from sb3_sap.sap.checks import check_action_space, check_hyperparameters, parse_ent_coef, resolve_policy_settings
 from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.evaluation import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
-from sb3_sap.sap.precision import BF16ParticleQ
+from sb3_sap.sap.precision import resolve_precision
 from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
@@ -33,7 +31,7 @@ SelfSAP = TypeVar("SelfSAP", bound="SAP")
 TARGET_ENTROPY_FRACTION = 0.5
 
 
-class SAP(OffPolicyAlgorithm):
+class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     """
     Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
     ``softmax_i(Q(s, a_i) / alpha)`` and the critic learns from the soft target
@@ -61,7 +59,9 @@ class SAP(OffPolicyAlgorithm):
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
-    :param n_particles: number of particles N, the paper's N_A (paper, Table I: 128)
+    :param n_particles: number of particles N, the paper's N_A (default 128, paper Table I). This and
+        ``sigma_max`` and ``n_critics`` build the policy, so ``policy_kwargs`` may carry them instead; given in
+        both places with different values, they raise
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
         (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle). ``"auto"`` learns log alpha so that the
         entropy of the particle softmax tracks ``target_entropy``, as SAC does for its temperature;
@@ -71,7 +71,7 @@ class SAP(OffPolicyAlgorithm):
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). The authors'
         code compares the squared distance with its ``min_d``; the default is their HalfCheetah value 0.3
         in those terms, ``sqrt(0.3) = 0.548``
-    :param sigma_max: upper bound of every particle std in the scaled action space (code: bound / 10)
+    :param sigma_max: upper bound of every particle std in the scaled action space (default 0.1; code: bound / 10)
     :param particle_update_interval: gradient steps between particle updates, the paper's c (100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
         the "Grad" ablation) or ``"none"`` (fixed particles)
@@ -80,18 +80,22 @@ class SAP(OffPolicyAlgorithm):
     :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
         (default, as the authors' code does: the target then moves as slowly as the target critic, instead
         of jumping every ``particle_update_interval`` steps) or from the online particles
-    :param n_critics: number of Q networks; with more than one the soft target takes their minimum,
-        while the particle update and acting use their mean
+    :param n_critics: number of Q networks (default 1, as in the paper; also accepted in ``policy_kwargs``,
+        where SAC and TQC take it); with more than one the soft target takes their minimum, while the particle
+        update and acting use their mean
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
-    :param target_precision: ``"float32"`` (exact, default) or ``"bfloat16"``: the soft target's B x N
-        evaluation runs its hidden layers on a bfloat16 copy of the target critic, refreshed after every
-        Polyak update (first and last layers stay float32). Several times faster on CPUs with AMX and on
-        GPUs; Q-values then differ from the exact ones by about 0.1%. Off by default: it changes the target
+    :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
+        ``evaluation.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
+        a bfloat16 copy of the target critic, refreshed after every Polyak update (first and last layers stay
+        float32; Q within about 0.1% of the exact value). ``"auto"`` (default) picks bfloat16 where the
+        hardware multiplies it fast (a CPU with AMX, a CUDA device with bfloat16) and float32 elsewhere,
+        once, at set-up: ``target_precision_`` holds the choice, a saved model keeps it, and ``verbose=1``
+        prints it
     :param target_subset: evaluate the soft target on a random subset of K of the N particles, drawn anew
         every gradient step, with the ``alpha * log(N / K)`` correction that keeps the sum's scale
         (``None``: all N, the method as published)
     :param compile_target: ``torch.compile`` the soft target's particle Q evaluation (the first call
-        compiles, which takes a while)
+        compiles, which takes a while; if compiling fails, it runs eagerly with one warning)
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments for the policy on creation (``net_arch``, ...)
@@ -129,18 +133,18 @@ class SAP(OffPolicyAlgorithm):
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        n_particles: int = 128,
+        n_particles: int | None = None,
         ent_coef: float | str = 0.1,
         target_entropy: float | str = "auto",
         d_min: float = 0.548,
-        sigma_max: float = 0.1,
+        sigma_max: float | None = None,
         particle_update_interval: int = 100,
         particle_update: str = "weighted",
         resampling: str = "random",
         use_target_particles: bool = True,
-        n_critics: int = 1,
+        n_critics: int | None = None,
         target_update_interval: int = 1,
-        target_precision: str = "float32",
+        target_precision: str = "auto",
         target_subset: int | None = None,
         compile_target: bool = False,
         stats_window_size: int = 100,
@@ -151,18 +155,28 @@ class SAP(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        check_hyperparameters(
+        # The settings that the policy is built with have one value each, from the argument or policy_kwargs.
+        initial_ent_coef, learn_ent_coef = parse_ent_coef(ent_coef)
+        settings = resolve_policy_settings(
+            policy_kwargs or {},
             n_particles=n_particles,
-            ent_coef=ent_coef,
+            sigma_max=sigma_max,
+            n_critics=n_critics,
+            ent_coef=initial_ent_coef,
+            particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
+        )
+        check_hyperparameters(
+            n_particles=settings["n_particles"],
             target_entropy=target_entropy,
             d_min=d_min,
-            sigma_max=sigma_max,
+            sigma_max=settings["sigma_max"],
             particle_update_interval=particle_update_interval,
             particle_update=particle_update,
             resampling=resampling,
-            n_critics=n_critics,
+            n_critics=settings["n_critics"],
             target_precision=target_precision,
             target_subset=target_subset,
+            compile_target=compile_target,
         )
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
@@ -195,18 +209,22 @@ class SAP(OffPolicyAlgorithm):
             supported_action_spaces=None,
         )
         self.particle_learning_rate = particle_learning_rate
-        self.n_particles = int(n_particles)
+        self.n_particles = int(settings["n_particles"])
         self.ent_coef = ent_coef
+        self.initial_ent_coef = initial_ent_coef
+        self.learn_ent_coef = learn_ent_coef
         self.target_entropy = target_entropy
         self.d_min = float(d_min)
-        self.sigma_max = float(sigma_max)
+        self.sigma_max = float(settings["sigma_max"])
         self.particle_update_interval = int(particle_update_interval)
         self.particle_update = particle_update
         self.resampling = resampling
         self.use_target_particles = use_target_particles
-        self.n_critics = int(n_critics)
+        self.n_critics = int(settings["n_critics"])
         self.target_update_interval = target_update_interval
         self.target_precision = target_precision
+        # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
+        self.target_precision_: str | None = None
         self.target_subset = target_subset
         self.compile_target = compile_target
         if _init_setup_model:
@@ -215,27 +233,17 @@ class SAP(OffPolicyAlgorithm):
     def _setup_model(self) -> None:
         check_action_space(self.action_space)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
-        # The algorithm's own settings reach the policy here, so the two cannot disagree (a copy: the
-        # caller's dict stays as it was). The policy only needs the first particle learning rate; train()
-        # follows the schedule from there.
+        # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
+        # train() follows the schedule from there.
         self.policy_kwargs = {
             **self.policy_kwargs,
             "n_particles": self.n_particles,
             "sigma_max": self.sigma_max,
-            "ent_coef": parse_ent_coef(self.ent_coef)[0],
+            "ent_coef": self.initial_ent_coef,
             "n_critics": self.n_critics,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
-        # A model loaded without an env can only act (rl-zoo3's enjoy, a deployed controller): it gets a
-        # one-slot placeholder and its full replay buffer when it first needs one.
-        self._replay_buffer_deferred = self.env is None and self.replay_buffer is None
-        buffer_size = self.buffer_size
-        if self._replay_buffer_deferred:
-            self.buffer_size = 1
-        try:
-            super()._setup_model()
-        finally:
-            self.buffer_size = buffer_size
+        super()._setup_model()
         self._create_aliases()
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
@@ -247,10 +255,10 @@ class SAP(OffPolicyAlgorithm):
 
     def _setup_ent_coef(self) -> None:
         """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at (section "Beyond the paper")."""
-        initial_value, learned = parse_ent_coef(self.ent_coef)
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Optimizer | None = None
-        if not learned:
+        self._acting_evaluator: ParticleQEvaluator | None = None
+        if not self.learn_ent_coef:
             return
         max_entropy = math.log(self.n_particles)
         if self.target_entropy == "auto":
@@ -261,20 +269,19 @@ class SAP(OffPolicyAlgorithm):
                 raise ValueError(
                     f"target_entropy must lie in [0, log(n_particles)] = [0, {max_entropy:.3f}], got {self.target_entropy!r}"
                 )
-        self.log_ent_coef = th.full((1,), math.log(initial_value), device=self.device).requires_grad_(True)
+        self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
         self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        # The entropy that alpha tracks is the acting policy's, on the online critic: evaluated as fast as the target.
+        self._acting_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
 
     def _setup_target_evaluation(self) -> None:
-        """Choose how the soft target evaluates Q_target on B states x N particles (see ``target_precision``)."""
-        self._bf16_target = None
-        if self.target_precision == "bfloat16":
-            self._bf16_target = BF16ParticleQ(self.critic_target, compile=self.compile_target)
-            self._target_q_values = self._bf16_target.q_particles
-        elif self.compile_target:
-            # The functional reference: inductor plans its own buffers, and fuses the first layer's add and ReLU.
-            self._target_q_values = th.compile(self.critic_target.q_particles, dynamic=False)
-        else:
-            self._target_q_values = self.critic_target.q_particles_inference
+        """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
+        if self.target_precision_ is None:
+            self.target_precision_, reason = resolve_precision(self.target_precision, self.device)
+            if self.verbose >= 1:
+                resolved = f"the soft target runs in {self.target_precision_} ({reason})"
+                print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
+        self.target_evaluator = ParticleQEvaluator(self.critic_target, self.target_precision_, compile=self.compile_target)
 
     def _create_aliases(self) -> None:
         self.critic = self.policy.critic
@@ -288,22 +295,17 @@ class SAP(OffPolicyAlgorithm):
         ent_coef = self.policy.ent_coef_tensor
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
-        critic_losses, q_means, entropies, ent_coef_losses = [], [], [], []
+        critic_losses, q_means, target_entropies, entropies, ent_coef_losses = [], [], [], [], []
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            with th.no_grad():
-                target_q_values, next_q_values = self.soft_target(
-                    replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
-                )
-                entropy = softmax_entropy(next_q_values, ent_coef).mean()
-                entropies.append(entropy)
-
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 # SAC's temperature loss with the softmax's exact entropy: alpha rises while the entropy is
                 # below its target, and falls while it is above.
+                entropy = self.policy_entropy(replay_data.observations)
+                entropies.append(entropy)
                 ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
                 ent_coef_losses.append(ent_coef_loss.detach())
                 self.ent_coef_optimizer.zero_grad()
@@ -311,6 +313,12 @@ class SAP(OffPolicyAlgorithm):
                 self.ent_coef_optimizer.step()
                 with th.no_grad():
                     ent_coef.copy_(self.log_ent_coef.exp().squeeze(0))
+
+            with th.no_grad():
+                target_q_values, next_q_values = self.soft_target(
+                    replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
+                )
+                target_entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -327,10 +335,11 @@ class SAP(OffPolicyAlgorithm):
                 fused_polyak_update(self._critic_params, self._critic_target_params, self.tau)
                 # Running statistics are copied, not averaged.
                 fused_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                self.target_evaluator.sync()
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
 
-        self._record(critic_losses, q_means, entropies, ent_coef_losses)
+        self._record(critic_losses, q_means, target_entropies, entropies, ent_coef_losses)
 
     def soft_target(
         self,
@@ -343,14 +352,14 @@ class SAP(OffPolicyAlgorithm):
         """
         The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)``
         for one draw of the (target) particles, shared by the batch. With several critics, Q_target is
-        their minimum.
+        their minimum. ``target_subset`` evaluates a random K of the N particles and adds ``alpha log(N / K)``.
 
         :param rewards: rewards, shape ``(B, 1)``
         :param dones: episode-end flags (terminations only), shape ``(B, 1)``
         :param next_observations: the next observations
         :param discounts: gamma, or the per-sample discounts of n-step returns
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
-        :return: the targets ``(B, 1)`` and the Q-values ``(B, N)`` they were made from
+        :return: the targets ``(B, 1)`` and the Q-values ``(B, K)`` they were made from
         """
         ent_coef = self.policy.ent_coef_tensor
         features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
@@ -360,11 +369,28 @@ class SAP(OffPolicyAlgorithm):
             subset = th.randperm(self.n_particles, device=actions.device)[: self.target_subset]
             actions = actions[subset]
             correction = ent_coef * math.log(self.n_particles / self.target_subset)
-        if self._bf16_target is not None:
-            self._bf16_target.refresh()
-        next_q_values = self._target_q_values(features, actions).amin(dim=0)
+        next_q_values = self.target_evaluator(features, actions).amin(dim=0)
         next_values = (soft_value(next_q_values, ent_coef) + correction).unsqueeze(-1)
         return rewards + (1 - dones) * discounts * next_values, next_q_values
+
+    @th.no_grad()
+    def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
+        """
+        The mean entropy of the policy that acts, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
+        draw of the online particles, over all N of them, on the states ``s`` of a batch: what
+        ``ent_coef="auto"`` drives towards ``target_entropy``, as SAC drives the entropy of its acting policy.
+        The soft target's softmax (target critic, target particles, on s') would lag behind it by the target
+        networks' Polyak averaging, and with ``target_subset`` would span only K particles.
+
+        :param observations: a batch of observations
+        :return: the mean entropy, a scalar
+        """
+        assert self._acting_evaluator is not None, "only ent_coef='auto' evaluates the acting policy on a batch"
+        self._acting_evaluator.sync()
+        features = self.critic.extract_features(observations, self.critic.features_extractor)
+        actions, _ = self.particles.sample()
+        q_values = self._acting_evaluator(features, actions).mean(dim=0)
+        return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
 
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
         """
@@ -377,28 +403,36 @@ class SAP(OffPolicyAlgorithm):
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
         :return: the objective, a scalar
         """
+        return self._particle_objective(observations, noise)[0]
+
+    def _particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+        """:return: ``particle_objective``, and the entropy of the policy weights it used (a free diagnostic)"""
         with th.no_grad():
             features = self.critic.extract_features(observations, self.critic.features_extractor)
         actions, _ = self.particles.sample(noise=noise)
         q_values = self.policy.particle_q_values(features, actions)
+        ent_coef = self.policy.ent_coef_tensor
+        entropy = softmax_entropy(q_values.detach(), ent_coef).mean()
         if self.particle_update == "naive":
-            return q_values.sum()
-        weights = th.softmax(q_values.detach() / self.policy.ent_coef_tensor, dim=-1)
-        return (weights * q_values).sum()
+            return q_values.sum(), entropy
+        weights = th.softmax(q_values.detach() / ent_coef, dim=-1)
+        return (weights * q_values).sum(), entropy
 
     def _update_particles(self, observations: PyTorchObs) -> None:
         """
         One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip,
         the projection of the means, the resampling of crowded particles and the target particle update.
         """
+        diagnostics: dict[str, th.Tensor] = {}
         if self.particle_update != "none":
             self.particles.optimizer.zero_grad()
+            objective, diagnostics["policy_entropy"] = self._particle_objective(observations)
             # Only the particles need gradients: the critic's weight gradients would be wasted work.
-            (-self.particle_objective(observations)).backward(inputs=list(self.particles.parameters()))
+            (-objective).backward(inputs=list(self.particles.parameters()))
             self.particles.optimizer.step()
             self.particles.constrain_()
 
-        diagnostics = self.particles.diagnostics(self.d_min)
+        diagnostics.update(self.particles.diagnostics(self.d_min))
         diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min)
         self._particle_diagnostics = diagnostics
         if self.particle_update != "none":
@@ -408,6 +442,7 @@ class SAP(OffPolicyAlgorithm):
         self,
         critic_losses: list[th.Tensor],
         q_means: list[th.Tensor],
+        target_entropies: list[th.Tensor],
         entropies: list[th.Tensor],
         ent_coef_losses: list[th.Tensor],
     ) -> None:
@@ -415,13 +450,18 @@ class SAP(OffPolicyAlgorithm):
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
         if ent_coef_losses:
             self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
+        if entropies:
+            self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
         if critic_losses:
-            stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(entropies)]).mean(dim=1).cpu()
+            stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
             self.logger.record("train/q_mean", stats[1].item())
-            self.logger.record("train/policy_entropy", stats[2].item())
+            self.logger.record("train/target_softmax_entropy", stats[2].item())
         if self._particle_diagnostics:
             diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
+            if not entropies and "policy_entropy" in diagnostics:
+                # With a fixed alpha, the particle step's own softmax is the acting policy's entropy, for free.
+                self.logger.record("train/policy_entropy", diagnostics["policy_entropy"])
             self.logger.record("train/particle_mean_distance", diagnostics["mean_distance"])
             self.logger.record("train/particle_close_pairs", diagnostics["close_pairs"])
             self.logger.record("train/n_resampled", diagnostics["n_resampled"])
@@ -459,41 +499,11 @@ class SAP(OffPolicyAlgorithm):
             progress_bar=progress_bar,
         )
 
-    def _materialize_replay_buffer(self) -> None:
-        """Replace the placeholder of a model loaded without an env by a replay buffer of ``buffer_size``."""
-        if not self._replay_buffer_deferred:
-            return
-        replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
-        if issubclass(self.replay_buffer_class, HerReplayBuffer):  # type: ignore[arg-type]
-            replay_buffer_kwargs["env"] = self.env
-        self.replay_buffer = self.replay_buffer_class(  # type: ignore[misc]
-            self.buffer_size,
-            self.observation_space,
-            self.action_space,
-            device=self.device,
-            n_envs=self.n_envs,
-            optimize_memory_usage=self.optimize_memory_usage,
-            **replay_buffer_kwargs,
-        )
-        self._replay_buffer_deferred = False
-
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> tuple[int, BaseCallback]:
-        self._materialize_replay_buffer()
-        return super()._setup_learn(*args, **kwargs)
-
-    def save_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase) -> None:
-        self._materialize_replay_buffer()
-        super().save_replay_buffer(path)
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        super().load_replay_buffer(path, truncate_last_traj)
-        self._replay_buffer_deferred = False
-
     def _excluded_save_params(self) -> list[str]:
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
         derived += ["_critic_params", "_critic_target_params"]
-        derived += ["_particle_diagnostics", "_replay_buffer_deferred", "_bf16_target", "_target_q_values"]
+        derived += ["_particle_diagnostics", "target_evaluator", "_acting_evaluator"]
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -1,0 +1,1 @@
+"""Pieces of SB3 off-policy algorithms that are not specific to SAP."""
