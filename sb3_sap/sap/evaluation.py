@@ -21,34 +21,6 @@ from sb3_sap.sap.precision import first_layer_bf16, fused_linear_relu_available,
 BLOCK_BYTES = 1 << 20
 
 
-class CompileFallback:
-    """
-    A ``torch.compile``d function that falls back to its eager twin, with one warning, if compiling fails
-    (no C++ compiler, an unsupported platform). torch.compile compiles at the first call, so that is where
-    a failure shows.
-
-    :param eager: the function
-    :param what: what it computes, for the warning
-    """
-
-    def __init__(self, eager: Callable[..., th.Tensor], what: str) -> None:
-        self.eager = eager
-        self.what = what
-        self.compiled: Callable[..., th.Tensor] | None = th.compile(eager, dynamic=False)
-
-    def __call__(self, *args: th.Tensor) -> th.Tensor:
-        if self.compiled is not None:
-            try:
-                return self.compiled(*args)
-            except Exception as error:
-                warnings.warn(
-                    f"torch.compile of {self.what} failed, so it runs eagerly from now on ({type(error).__name__}: {error})",
-                    RuntimeWarning,
-                )
-                self.compiled = None
-        return self.eager(*args)
-
-
 class ParticleQEvaluator:
     """
     ``critic.q_particles(features, particles)`` without autograd, the same function computed faster.
@@ -64,7 +36,8 @@ class ParticleQEvaluator:
 
     :param critic: the critic to evaluate
     :param precision: ``"float32"`` or ``"bfloat16"`` (already resolved, see ``precision.resolve_precision``)
-    :param compile: evaluate through ``torch.compile`` (the first call compiles; a failure falls back to eager)
+    :param compile: evaluate through ``torch.compile`` (the first call compiles; if that fails, it falls back to
+        eager with one warning)
     """
 
     def __init__(self, critic: ParticleCritic, precision: str = "float32", compile: bool = False) -> None:
@@ -78,18 +51,12 @@ class ParticleQEvaluator:
         self._copies: list[th.Tensor] = []
         self._hidden_bf16: list[list[tuple[th.Tensor, th.Tensor]]] = []
         self._fused = False
-        self._first_bf16: Callable[..., th.Tensor] = self._first_layer_blocked
-        self._last_fp32: Callable[..., th.Tensor] = self._last_layer_blocked
-        self._float32: Callable[..., th.Tensor] = self._float32_workspace
         if precision == "bfloat16":
             self._setup_bfloat16()
-            if compile:
-                # The matrix products stay with oneDNN; inductor fuses the memory-bound passes around them.
-                self._first_bf16 = CompileFallback(first_layer_bf16, "the bfloat16 first layer")
-                self._last_fp32 = CompileFallback(last_layer_fp32, "the float32 last layer")
-        elif compile:
-            # The functional reference: inductor plans its own buffers, and fuses the first layer's add and ReLU.
-            self._float32 = CompileFallback(critic.q_particles, "the float32 particle Q")
+        self._compiled = False
+        self._use_eager()
+        if compile:
+            self._use_compiled()
 
     def _setup_bfloat16(self) -> None:
         self._fused = fused_linear_relu_available(self.critic.device)
@@ -107,6 +74,22 @@ class ParticleQEvaluator:
                     layers.append((weight, bias))
             self._hidden_bf16.append(layers)
 
+    def _use_eager(self) -> None:
+        self._first_bf16: Callable[..., th.Tensor] = self._first_layer_blocked
+        self._last_fp32: Callable[..., th.Tensor] = self._last_layer_blocked
+        self._float32: Callable[..., th.Tensor] = self._float32_workspace
+        self._compiled = False
+
+    def _use_compiled(self) -> None:
+        if self.precision == "bfloat16":
+            # The matrix products stay with oneDNN; inductor fuses the memory-bound passes around them.
+            self._first_bf16 = th.compile(first_layer_bf16, dynamic=False)
+            self._last_fp32 = th.compile(last_layer_fp32, dynamic=False)
+        else:
+            # The functional reference: inductor plans its own buffers, and fuses the first layer's add and ReLU.
+            self._float32 = th.compile(self.critic.q_particles, dynamic=False)
+        self._compiled = True
+
     @th.no_grad()
     def sync(self) -> None:
         """Copy the critic's current float32 weights into the bfloat16 copy (nothing to do in float32)."""
@@ -120,6 +103,20 @@ class ParticleQEvaluator:
         :param particles: actions shared by all states, shape ``(N, D)``, float32
         :return: float32 Q-values of shape ``(n_critics, B, N)``, a new tensor
         """
+        if self._compiled:
+            # torch.compile compiles at the first call, so that is where a missing C++ compiler or an
+            # unsupported platform shows: training goes on eagerly.
+            try:
+                return self._evaluate(features, particles)
+            except Exception as error:
+                warnings.warn(
+                    f"torch.compile of the particle Q evaluation failed, so it runs eagerly ({type(error).__name__}: {error})",
+                    RuntimeWarning,
+                )
+                self._use_eager()
+        return self._evaluate(features, particles)
+
+    def _evaluate(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         if self.precision == "float32":
             return self._float32(features, particles)
         return self._bfloat16(features, particles)
