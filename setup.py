@@ -1,4 +1,11 @@
-"""Metadata lives in setup.cfg; this file only adds the start-up hook ``sb3_sap_zoo.pth`` to the build."""
+"""
+Metadata lives in setup.cfg; this file only adds the start-up hook ``sb3_sap_zoo.pth`` to the build.
+
+It exists because nothing declarative can do that: a ``.pth`` file only works at the root of site-packages,
+and setuptools' ``data_files`` install under ``sys.prefix`` instead, while ``package_data`` stays inside a
+package. A ``build_py`` command that copies the file to the root of the build is the one way, for wheels
+and editable installs alike.
+"""
 
 from pathlib import Path
 
