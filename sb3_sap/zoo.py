@@ -41,7 +41,11 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
         "tau": trial.suggest_float("tau", 0.0005, 0.05, log=True),
         "ent_coef": trial.suggest_float("ent_coef", 1e-3, 1.0, log=True),
         "n_particles_pow": trial.suggest_int("n_particles_pow", 3, 7),
-        "d_min": trial.suggest_float("d_min", 0.0, 0.5),
+        # Euclidean, in [-1, 1]^D. The range holds the authors' 0.316 and 0.548 (their min_d 0.1 and 0.3, which
+        # they compare with the squared distance) and reaches 1.0, about the median nearest-neighbour distance
+        # of N = 8 to 128 uniform means in 6 dimensions (1.2 to 0.7): far above it, in small D, most of the set
+        # would be re-drawn at every particle update. 0 turns resampling off.
+        "d_min": trial.suggest_float("d_min", 0.0, 1.0),
         "sigma_max": trial.suggest_float("sigma_max", 0.01, 0.5, log=True),
         "particle_update_interval": trial.suggest_categorical("particle_update_interval", [1, 5, 10, 50, 100, 200]),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),

@@ -1,7 +1,5 @@
 """SAP through the SB3 API, in the way SB3's and sb3-contrib's own suites check their algorithms."""
 
-import os
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,9 +7,11 @@ import torch as th
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.envs import FakeImageEnv, IdentityEnv, SimpleMultiObsEnv
+from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_sap import SAP, ActionParticlePolicy, CnnPolicy, MultiInputPolicy
+from sb3_sap.sap.checks import check_action_space
 
 SMALL = dict(
     n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5
@@ -26,12 +26,27 @@ def small_sap(env="Pendulum-v1", **kwargs) -> SAP:
     "particle_update, resampling",
     [("none", "none"), ("naive", "none"), ("naive", "random"), ("weighted", "random"), ("weighted", "dpp")],
 )
-def test_fig2_variants_train(particle_update, resampling):
+def test_fig2_variants_train(particle_update: str, resampling: str, monkeypatch: pytest.MonkeyPatch) -> None:
     model = small_sap(particle_update=particle_update, resampling=resampling, d_min=0.3, seed=0)
-    start = model.particles.means.detach().clone()
+    particles = model.particles
+    names = ("means", "stds", "target_means", "target_stds")
+    start = {name: getattr(particles, name).detach().clone() for name in names}
+    # How many particles each resampling call re-drew: the set's values alone cannot tell a re-draw from a step.
+    n_resampled: list[int] = []
+    resample = particles.resample_
+
+    def counting_resample(*args, **kwargs) -> th.Tensor:
+        count = resample(*args, **kwargs)
+        n_resampled.append(int(count))
+        return count
+
+    monkeypatch.setattr(particles, "resample_", counting_resample)
     model.learn(200)
-    moved = not th.equal(start, model.particles.means)
-    assert moved == (particle_update != "none")
+    moved = {name: not th.equal(start[name], getattr(particles, name)) for name in names}
+    # Fixed particles (the authors' ablation): neither the set nor its target copy changes.
+    assert moved == {name: particle_update != "none" for name in names}
+    # 8 means on [-1, 1] are far closer than d_min = 0.3, so every resampling variant has re-drawn some.
+    assert (sum(n_resampled) > 0) == (resampling != "none")
 
 
 def test_float_budget_and_progress_bar():
@@ -131,8 +146,20 @@ def test_logger_records_the_paper_diagnostics(tmp_path):
     events = EventAccumulator(str(run_dir))
     events.Reload()
     assert keys <= set(events.Tags()["scalars"])
-    assert model.logger.name_to_value == {} or True
-    assert model._n_updates > 0
+    # The values of the paper's diagnostics lie where their definitions put them (8 particles in [-1, 1]).
+    bounds = {
+        "train/particle_mean_distance": (0.0, 2.0),
+        "train/particle_close_pairs": (0, 8 * 7 // 2),
+        "train/n_resampled": (0, 8),
+        "train/sigma_mean": (0.0, model.sigma_max),
+    }
+    for key, (low, high) in bounds.items():
+        values = [event.value for event in events.Scalars(key)]
+        assert values and all(low <= value <= high for value in values), (key, values)
+    # The last train() call recorded after the last dump, so its values are still pending in the logger.
+    pending = model.logger.name_to_value
+    assert model._n_updates > 0 and pending["train/n_updates"] == model._n_updates
+    assert pending["train/ent_coef"] == pytest.approx(model.policy.ent_coef_tensor.item())
 
 
 def test_same_seed_same_parameters():
@@ -225,6 +252,9 @@ def test_get_set_parameters_and_set_env():
         (dict(particle_update="adam"), "particle_update"),
         (dict(resampling="uniform"), "resampling"),
         (dict(n_critics=0), "n_critics"),
+        # Fixed particles are never re-drawn: the two settings contradict each other.
+        (dict(particle_update="none", resampling="random"), "particle_update='none'.*resampling='random'"),
+        (dict(particle_update="none", resampling="dpp"), "particle_update='none'.*resampling='dpp'"),
     ],
 )
 def test_bad_hyperparameters(kwargs, match):
@@ -267,9 +297,14 @@ def test_env_check_accepts_the_test_envs():
     # Keep the suite honest about its own fixtures: SimpleMultiObsEnv and FakeImageEnv are valid envs.
     from stable_baselines3.common.env_checker import check_env
 
-    for env in (SimpleMultiObsEnv(discrete_actions=False), FakeImageEnv(discrete=False)):
+    multi_obs_env, image_env = SimpleMultiObsEnv(discrete_actions=False), FakeImageEnv(discrete=False)
+    for env in (multi_obs_env, image_env):
         check_env(env, warn=False)
-    assert os.environ.get("CUDA_VISIBLE_DEVICES", "") is not None
+        # And they are the cases the tests above are about: bounded Box actions, which SAP accepts...
+        check_action_space(env.action_space)
+    # ...with Dict observations and image observations.
+    assert isinstance(multi_obs_env.observation_space, gym.spaces.Dict)
+    assert is_image_space(image_env.observation_space)
 
 
 def test_a_model_loaded_without_env_defers_its_replay_buffer(tmp_path):

@@ -1,5 +1,7 @@
 """rl-zoo3 runs SAP unmodified: each command in a subprocess, on a tiny budget, in a temporary folder."""
 
+import inspect
+import math
 import os
 import subprocess
 import sys
@@ -10,6 +12,8 @@ import pytest
 import yaml
 
 from sb3_sap import SAP
+from sb3_sap.hyperparams import HYPERPARAMS_PATH
+from sb3_sap.zoo import sample_sap_params
 
 pytest.importorskip("rl_zoo3")
 
@@ -95,3 +99,35 @@ def test_startup_hook_imports_nothing_heavy():
     code = "import sys; print(sorted(m for m in ('torch', 'rl_zoo3', 'sb3_sap', 'sb3_sap_zoo_hook') if m in sys.modules))"
     result = run([sys.executable, "-c", code], cwd=Path("/"))
     assert result.stdout.strip() == "['sb3_sap_zoo_hook']"
+
+
+def test_sampler_ranges_hold_the_defaults():
+    # A search space that excludes the paper's and the authors' values cannot find them again.
+    study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
+    trial = study.ask()
+    sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
+    defaults = {name: parameter.default for name, parameter in inspect.signature(SAP.__init__).parameters.items()}
+    # Each sampled name and the default it should cover, in the sampler's own terms.
+    expected = {
+        "d_min": defaults["d_min"],
+        "ent_coef": defaults["ent_coef"],
+        "sigma_max": defaults["sigma_max"],
+        "learning_rate": defaults["learning_rate"],
+        "particle_learning_rate": defaults["particle_learning_rate"],
+        "tau": defaults["tau"],
+        "one_minus_gamma": 1 - defaults["gamma"],
+        "n_particles_pow": math.log2(defaults["n_particles"]),
+        "particle_update_interval": defaults["particle_update_interval"],
+    }
+    for name, value in expected.items():
+        distribution = trial.distributions[name]
+        if isinstance(distribution, optuna.distributions.CategoricalDistribution):
+            assert value in distribution.choices, (name, value, distribution)
+        else:
+            assert distribution.low <= value <= distribution.high, (name, value, distribution)
+    # The values that sap.yml ships for the authors' tasks and for Pendulum-v1 too.
+    config = yaml.safe_load(HYPERPARAMS_PATH.read_text())
+    distribution = trial.distributions["d_min"]
+    for entry in config.values():
+        if "d_min" in entry:
+            assert distribution.low <= entry["d_min"] <= distribution.high, entry["d_min"]

@@ -69,6 +69,12 @@ def check_hyperparameters(
         raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
     if resampling not in RESAMPLING_MODES:
         raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
+    if particle_update == "none" and resampling != "none":
+        # "none" is the authors' Fixed ablation: no particle step, no re-draw and no target-particle update.
+        raise ValueError(
+            f"particle_update='none' (fixed particles) cannot be combined with resampling={resampling!r}: "
+            "fixed particles are never re-drawn, so pass resampling='none' too"
+        )
     if target_precision not in TARGET_PRECISIONS:
         raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
     if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):

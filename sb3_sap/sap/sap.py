@@ -74,7 +74,9 @@ class SAP(OffPolicyAlgorithm):
     :param sigma_max: upper bound of every particle std in the scaled action space (code: bound / 10)
     :param particle_update_interval: gradient steps between particle updates, the paper's c (100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
-        the "Grad" ablation) or ``"none"`` (fixed particles)
+        the "Grad" ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the
+        particles and their target copies never change (no gradient step, no resampling, no target
+        update). It needs ``resampling="none"``; any other resampling raises a ValueError
     :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice
         for Swimmer and Hopper) or ``"none"``
     :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
@@ -390,19 +392,23 @@ class SAP(OffPolicyAlgorithm):
         """
         One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip,
         the projection of the means, the resampling of crowded particles and the target particle update.
+        With ``particle_update="none"`` (fixed particles) only the diagnostics are taken.
         """
-        if self.particle_update != "none":
-            self.particles.optimizer.zero_grad()
-            # Only the particles need gradients: the critic's weight gradients would be wasted work.
-            (-self.particle_objective(observations)).backward(inputs=list(self.particles.parameters()))
-            self.particles.optimizer.step()
-            self.particles.constrain_()
+        if self.particle_update == "none":
+            # The authors' Fixed ablation: no step, no re-draw and no target update; the logger still shows the set.
+            n_resampled = th.zeros((), dtype=th.long, device=self.device)
+            self._particle_diagnostics = {**self.particles.diagnostics(self.d_min), "n_resampled": n_resampled}
+            return
+        self.particles.optimizer.zero_grad()
+        # Only the particles need gradients: the critic's weight gradients would be wasted work.
+        (-self.particle_objective(observations)).backward(inputs=list(self.particles.parameters()))
+        self.particles.optimizer.step()
+        self.particles.constrain_()
 
         diagnostics = self.particles.diagnostics(self.d_min)
         diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min)
         self._particle_diagnostics = diagnostics
-        if self.particle_update != "none":
-            self.particles.update_targets_(self.tau)
+        self.particles.update_targets_(self.tau)
 
     def _record(
         self,
