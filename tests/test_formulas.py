@@ -72,9 +72,11 @@ def test_soft_target_matches_reference():
     model = make_model(n_critics=1, ent_coef=0.3)
     model.learn(40)
     data = model.replay_buffer.sample(6)
+    # IdentityEnvBox never terminates, so the done = 1 rows are set here: both kinds of row, for sure.
+    dones = th.tensor([[0.0], [1.0], [0.0], [1.0], [1.0], [0.0]])
     noise = th.randn(model.n_particles, 1)
     with th.no_grad():
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+        target, _ = model.soft_target(data.rewards, dones, data.next_observations, model.gamma, noise=noise)
         particles = model.particles
         expected = []
         for b in range(6):
@@ -83,8 +85,10 @@ def test_soft_target_matches_reference():
                 action = th.clamp(particles.target_means[i] + particles.target_stds[i] * noise[i], -1, 1)
                 q.append(q_concat(model.critic_target, 0, data.next_observations[b : b + 1], action[None]).item())
             v = 0.3 * math.log(sum(math.exp(x / 0.3) for x in q))
-            expected.append(data.rewards[b].item() + model.gamma * (1 - data.dones[b].item()) * v)
+            expected.append(data.rewards[b].item() + model.gamma * (1 - dones[b].item()) * v)
     np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
+    # After a termination the target is the reward alone, exactly.
+    assert th.equal(target[dones == 1], data.rewards[dones == 1])
 
 
 @pytest.mark.parametrize("use_target_particles", [True, False])
@@ -225,6 +229,53 @@ def test_particle_step_leaves_the_critic_alone():
     model._update_particles(model.replay_buffer.sample(5).observations)
     assert all(w.grad is None or not w.grad.any() for w in model.critic.parameters())
     assert all(th.equal(a, b) for a, b in zip(before, model.critic.parameters(), strict=True))
+
+
+def particle_set(model: SAP) -> list[th.Tensor]:
+    """A copy of everything a particle step may change: the online and the target means and stds."""
+    p = model.particles
+    return [t.detach().clone() for t in (p.means, p.stds, p.target_means, p.target_stds)]
+
+
+def test_target_particles_are_polyak_averaged_after_each_particle_step():
+    tau = 0.25  # far from 0 and 1, so that neither "no update" nor "copy" passes
+    model = make_model(tau=tau, particle_update_interval=1, resampling="none", n_particles=5)
+    model.learn(20)
+    p = model.particles
+    for _ in range(3):
+        _, _, target_means, target_stds = particle_set(model)
+        online_means = p.means.detach().clone()
+        model.train(gradient_steps=1, batch_size=5)
+        assert not th.equal(p.means, online_means)  # the step moved the online set
+        # target <- (1 - tau) target + tau online, with the online values *after* the step, element by element.
+        for old, online, new in ((target_means, p.means, p.target_means), (target_stds, p.stds, p.target_stds)):
+            for i, d in itertools.product(*map(range, old.shape)):
+                expected = (1 - tau) * old[i, d].item() + tau * online[i, d].item()
+                assert new[i, d].item() == pytest.approx(expected, rel=1e-6, abs=1e-7)
+
+
+@pytest.mark.parametrize("interval", [1, 3])
+def test_particles_change_only_at_multiples_of_the_particle_update_interval(interval: int):
+    # The warm-up outlasts the run, so learn() only fills the buffer: the gradient steps below are the first.
+    model = make_model(particle_update_interval=interval, learning_starts=1000, resampling="none")
+    model.learn(40)
+    changed = []
+    for _ in range(1, 10):
+        before = particle_set(model)
+        model.train(gradient_steps=1, batch_size=5)
+        changed.append(any(not th.equal(a, b) for a, b in zip(before, particle_set(model), strict=True)))
+    assert changed == [step % interval == 0 for step in range(1, 10)]
+
+
+def test_training_keeps_the_particles_in_their_bounds():
+    # A particle learning rate of 1000 throws every Adam step far out of the box and the std range.
+    model = make_model(particle_learning_rate=1e3, particle_update_interval=1, sigma_max=0.05, resampling="none")
+    model.learn(60)
+    means, stds = model.particles.means.detach(), model.particles.stds.detach()
+    assert (stds >= 0).all() and (stds <= 0.05).all()
+    assert (means.abs() <= 1).all()
+    # The bounds were active, or the test would not show that they hold.
+    assert (means.abs() > 0.999).any() and ((stds == 0) | (stds == 0.05)).any()
 
 
 # --- projection and resampling ---------------------------------------------------------------------
