@@ -1,5 +1,7 @@
 """SAP through the SB3 API, in the way SB3's and sb3-contrib's own suites check their algorithms."""
 
+import math
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -20,6 +22,38 @@ SMALL = dict(
 
 def small_sap(env="Pendulum-v1", **kwargs) -> SAP:
     return SAP("MlpPolicy", env, **{**SMALL, **kwargs})
+
+
+class LastStepEnv(gym.Env):
+    """
+    Random observations, reward 1 on the last step of an episode and 0 before it, actions in the asymmetric
+    box [0, 2]^2. Episodes end after ``ep_length`` steps by termination, or never (``terminate=False``: wrap
+    it in a TimeLimit). The actions it received are kept, in the env's own units.
+    """
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
+    action_space = gym.spaces.Box(0.0, 2.0, (2,), dtype=np.float32)
+
+    def __init__(self, ep_length: int = 5, terminate: bool = True) -> None:
+        self.ep_length = ep_length
+        self.terminate = terminate
+        self.received: list[np.ndarray] = []
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        self.n_steps = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        self.received.append(np.array(action))
+        self.n_steps += 1
+        last = self.n_steps % self.ep_length == 0
+        return self.observation_space.sample(), float(last), last and self.terminate, False, {}
+
+
+def last_step_env(terminate: bool) -> gym.Env:
+    """Episodes of 5 steps that end by a termination, or by gymnasium's time limit."""
+    return LastStepEnv(terminate=True) if terminate else gym.wrappers.TimeLimit(LastStepEnv(terminate=False), 5)
 
 
 @pytest.mark.parametrize(
@@ -320,3 +354,86 @@ def test_a_model_loaded_without_env_defers_its_replay_buffer(tmp_path):
     assert loaded.replay_buffer.buffer_size == 5000 and loaded.replay_buffer.size() == 60
     # With an env at load time the buffer is built at once, as SB3 does.
     assert SAP.load(tmp_path / "sap.zip", env=make_vec_env("Pendulum-v1")).replay_buffer.buffer_size == 5000
+
+
+# --- warm-up, episode ends, asymmetric bounds -------------------------------------------------------------
+
+
+def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
+    env = LastStepEnv(ep_length=50)
+    model = SAP("MlpPolicy", env, n_particles=4, learning_starts=10_000, policy_kwargs=dict(net_arch=[8]), seed=0)
+    means = th.tensor([[-0.8, 0.6], [-0.2, -0.9], [0.3, 0.1], [0.9, -0.4]])
+    with th.no_grad():
+        model.particles.means.copy_(means)
+        model.particles.stds.fill_(1e-3)
+    n = 1000
+    model.learn(n)
+    # The env's actions in [0, 2]^2 are the scaled ones in [-1, 1]^2 plus 1.
+    actions = th.as_tensor(np.stack(env.received)) - 1.0
+    distances, nearest = th.cdist(actions, means).min(dim=1)
+    # Each action lies within ten stds of a particle mean: not a uniform action, nor the softmax's sample of a
+    # particle with its full std...
+    assert distances.max() < 1e-2
+    # ...and the particle is picked uniformly: four binomial standard errors around 1/4.
+    frequencies = th.bincount(nearest, minlength=4) / n
+    assert th.all((frequencies - 0.25).abs() < 4 * math.sqrt(0.25 * 0.75 / n)), frequencies
+    # The replay buffer holds the same actions in the policy's scaled space.
+    np.testing.assert_allclose(model.replay_buffer.actions[:n, 0], actions.numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("loaded", [False, True], ids=["new", "loaded-without-env"])
+@pytest.mark.parametrize("terminate", [True, False], ids=["termination", "time-limit"])
+def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, loaded: bool, tmp_path) -> None:
+    model = SAP(
+        "MlpPolicy", last_step_env(terminate), n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16])
+    )
+    if loaded:
+        # A model loaded without an env builds its replay buffer later, when it is trained (rl-zoo3's enjoy).
+        model.save(tmp_path / "sap.zip")
+        model = SAP.load(tmp_path / "sap.zip")
+        model.set_env(make_vec_env(lambda: last_step_env(terminate)))
+    model.learn(50)  # the warm-up only: ten episodes in the buffer
+    data = model.replay_buffer.sample(256)
+    rewards = data.rewards.squeeze(-1)
+    last = rewards == 1.0
+    assert last.any() and not last.all()
+    noise = th.randn(6, 2)
+    alpha = model.policy.ent_coef_tensor
+    with th.no_grad():
+        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+        # The soft value of s' from the critic's plain (s, a) forward, one target particle at a time.
+        particles = model.particles
+        actions = th.clamp(particles.target_means + particles.target_stds * noise, -1, 1)
+        q_values = th.stack([model.critic_target(data.next_observations, a.expand(len(rewards), -1))[0] for a in actions])
+        value = alpha * th.logsumexp(q_values.squeeze(-1) / alpha, dim=0)
+    bootstrapped = rewards + model.gamma * value
+    # Only a true termination drops the bootstrap term; a time limit keeps it.
+    expected = th.where(last & terminate, rewards, bootstrapped)
+    th.testing.assert_close(target.squeeze(-1), expected, rtol=1e-5, atol=1e-5)
+    assert (target.squeeze(-1)[last] != 1.0).all() == (not terminate)
+
+
+def test_predict_with_asymmetric_bounds():
+    env = LastStepEnv()
+    model = SAP("MlpPolicy", env, n_particles=5, n_critics=2, policy_kwargs=dict(net_arch=[16]), seed=0)
+    means = th.tensor([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.5, -0.25], [0.0, 0.0]])
+    with th.no_grad():
+        model.particles.means.copy_(means)
+        # Wide enough that the stochastic samples reach the bounds and are clipped there.
+        model.particles.stds.fill_(0.5)
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(-1, 1, size=(64, 3)).astype(np.float32)
+    actions, _ = model.predict(obs, deterministic=True)
+    with th.no_grad():
+        obs_tensor = th.as_tensor(obs)
+        # The policy acts on the mean of its critics.
+        q_values = th.stack([th.stack(model.critic(obs_tensor, m.expand(64, -1))).mean(dim=0).squeeze(-1) for m in means], dim=1)
+    best = means[q_values.argmax(dim=1)]
+    # The best mean, unscaled from [-1, 1] to [0, 2]: low + (mu + 1) / 2 * (high - low) = mu + 1.
+    np.testing.assert_allclose(actions, best.numpy() + 1.0, rtol=1e-6, atol=1e-6)
+    # One particle draw serves a whole batch, so the draws come from separate calls.
+    actions = np.concatenate([model.predict(obs, deterministic=False)[0] for _ in range(20)])
+    assert actions.shape == (64 * 20, 2)
+    assert actions.min() >= 0.0 and actions.max() <= 2.0
+    # Samples clipped at the particle set's corners land on the env's bounds, not inside them.
+    assert actions.min() == 0.0 and actions.max() == 2.0
