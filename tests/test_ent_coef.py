@@ -29,6 +29,7 @@ def test_alpha_moves_towards_the_target_entropy(target_entropy, direction):
     assert alpha == pytest.approx(model.log_ent_coef.exp().item())
 
 
+@pytest.mark.slow
 def test_alpha_settles_where_the_entropy_meets_its_target():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_entropy=1.0, seed=0, **SMALL)
     model.learn(2500)

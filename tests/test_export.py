@@ -29,6 +29,7 @@ def observations(model: SAP, n: int) -> np.ndarray:
     return rng.uniform(-3, 4, size=(n, *model.observation_space.shape)).astype(np.float32)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("batch", [1, 37])
 def test_onnx_matches_predict(model, tmp_path, batch):
     path = export_onnx(model, tmp_path / "sap.onnx")
@@ -40,6 +41,7 @@ def test_onnx_matches_predict(model, tmp_path, batch):
     np.testing.assert_allclose(actions, expected, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_torchscript_loads_without_the_package(model, tmp_path):
     path = export_torchscript(model, tmp_path / "sap.pt")
     obs = observations(model, 9)

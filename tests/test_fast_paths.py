@@ -94,6 +94,7 @@ def test_full_subset_is_the_exact_target():
     assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
 
 
+@pytest.mark.slow
 def test_compiled_target_matches_the_reference():
     model = trained_model(compile_target=True)
     data = model.replay_buffer.sample(32)
@@ -140,6 +141,7 @@ def test_fused_polyak_update_is_bitwise_sb3s():
         fused_polyak_update(params, targets[:2], 0.5)
 
 
+@pytest.mark.slow
 def test_compiled_bf16_target_is_within_the_bf16_tolerance():
     model = trained_model(target_precision="bfloat16", compile_target=True)
     data = model.replay_buffer.sample(32)

@@ -1,10 +1,14 @@
 """SAP must learn, not only run: a seeded Pendulum run with the package's own hyperparameters."""
 
+import pytest
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_sap import SAP
 from sb3_sap.hyperparams import load_hyperparams
+
+# 10,000 steps of training: the slowest test of the suite.
+pytestmark = pytest.mark.slow
 
 
 def test_pendulum_reaches_minus_300_within_10k_steps():

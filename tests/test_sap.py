@@ -384,9 +384,8 @@ def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
 @pytest.mark.parametrize("loaded", [False, True], ids=["new", "loaded-without-env"])
 @pytest.mark.parametrize("terminate", [True, False], ids=["termination", "time-limit"])
 def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, loaded: bool, tmp_path) -> None:
-    model = SAP(
-        "MlpPolicy", last_step_env(terminate), n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16])
-    )
+    kwargs = dict(n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16]))
+    model = SAP("MlpPolicy", last_step_env(terminate), **kwargs)
     if loaded:
         # A model loaded without an env builds its replay buffer later, when it is trained (rl-zoo3's enjoy).
         model.save(tmp_path / "sap.zip")
@@ -427,8 +426,8 @@ def test_predict_with_asymmetric_bounds():
     with th.no_grad():
         obs_tensor = th.as_tensor(obs)
         # The policy acts on the mean of its critics.
-        q_values = th.stack([th.stack(model.critic(obs_tensor, m.expand(64, -1))).mean(dim=0).squeeze(-1) for m in means], dim=1)
-    best = means[q_values.argmax(dim=1)]
+        q_values = th.stack([th.stack(model.critic(obs_tensor, m.expand(64, -1))).mean(dim=0) for m in means], dim=1)
+    best = means[q_values.squeeze(-1).argmax(dim=1)]
     # The best mean, unscaled from [-1, 1] to [0, 2]: low + (mu + 1) / 2 * (high - low) = mu + 1.
     np.testing.assert_allclose(actions, best.numpy() + 1.0, rtol=1e-6, atol=1e-6)
     # One particle draw serves a whole batch, so the draws come from separate calls.

@@ -40,6 +40,7 @@ def trained(tmp_path_factory) -> Path:
     return folder
 
 
+@pytest.mark.slow
 def test_train_uses_the_package_hyperparameters(trained):
     run_dir = trained / "logs" / "sap" / "Pendulum-v1_1"
     model = SAP.load(run_dir / "Pendulum-v1.zip")
@@ -49,6 +50,7 @@ def test_train_uses_the_package_hyperparameters(trained):
     assert (run_dir / "evaluations.npz").exists()
 
 
+@pytest.mark.slow
 def test_rl_zoo3_cli_and_conf_file(tmp_path):
     conf = tmp_path / "mine.yml"
     conf.write_text(yaml.safe_dump({"Pendulum-v1": {"policy": "MlpPolicy", "n_timesteps": 200, "n_particles": 4}}))
@@ -59,12 +61,14 @@ def test_rl_zoo3_cli_and_conf_file(tmp_path):
     assert model.n_particles == 4
 
 
+@pytest.mark.slow
 def test_enjoy_runs_a_trained_agent(trained):
     enjoy = [sys.executable, "-m", "rl_zoo3.enjoy", "--algo", "sap", "--env", "Pendulum-v1"]
     result = run([*enjoy, "-f", "logs", "--no-render", "-n", "50"], cwd=trained)
     assert "Loading" in result.stdout
 
 
+@pytest.mark.slow
 def test_optimize_with_a_shared_sqlite_study(tmp_path):
     storage = f"sqlite:///{tmp_path / 'study.db'}"
     args = [sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", "--env", "Pendulum-v1", "-n", "200", "-optimize"]
@@ -81,6 +85,7 @@ def test_optimize_with_a_shared_sqlite_study(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_plot_train_and_all_plots(trained):
     figure = trained / "train.png"
     plot = (
