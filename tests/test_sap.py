@@ -371,8 +371,7 @@ def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
     # The env's actions in [0, 2]^2 are the scaled ones in [-1, 1]^2 plus 1.
     actions = th.as_tensor(np.stack(env.received)) - 1.0
     distances, nearest = th.cdist(actions, means).min(dim=1)
-    # Each action lies within ten stds of a particle mean: not a uniform action, nor the softmax's sample of a
-    # particle with its full std...
+    # Each action lies within ten stds of a particle mean: a particle's Gaussian, not a uniform action...
     assert distances.max() < 1e-2
     # ...and the particle is picked uniformly: four binomial standard errors around 1/4.
     frequencies = th.bincount(nearest, minlength=4) / n
