@@ -40,6 +40,7 @@ def acting_entropy(model: SAP, n_states: int = 256) -> float:
     return -(log_probs.exp() * log_probs).sum(-1).mean().item()
 
 
+@pytest.mark.slow
 def test_alpha_settles_where_the_acting_entropy_meets_its_target():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_entropy=1.0, seed=0, **SMALL)
     model.learn(2500)
@@ -61,6 +62,7 @@ def test_policy_entropy_is_the_acting_policys():
     assert got == pytest.approx(expected, rel=1e-5)
 
 
+@pytest.mark.slow
 def test_alpha_settles_with_a_target_subset():
     """The entropy target is 0.5 log N; on a subset of K = 4 of N = 64 particles the softmax could reach at most
     log 4 < 0.5 log 64, and alpha would rise without limit. The acting policy spans all N."""
