@@ -13,6 +13,7 @@ import yaml
 
 from sb3_sap import SAP
 from sb3_sap.hyperparams import HYPERPARAMS_PATH
+from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.zoo import sample_sap_params
 
 pytest.importorskip("rl_zoo3")
@@ -112,6 +113,8 @@ def test_sampler_ranges_hold_the_defaults():
     trial = study.ask()
     sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
     defaults = {name: parameter.default for name, parameter in inspect.signature(SAP.__init__).parameters.items()}
+    # The policy's settings default to None (given by an argument or policy_kwargs); their values live here.
+    defaults.update(POLICY_SETTING_DEFAULTS)
     # Each sampled name and the default it should cover, in the sampler's own terms.
     expected = {
         "d_min": defaults["d_min"],
