@@ -384,7 +384,8 @@ def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
 @pytest.mark.parametrize("terminate", [True, False], ids=["termination", "time-limit"])
 def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, loaded: bool, tmp_path) -> None:
     # The exact target path: the check below compares with a formula to float32 rounding.
-    kwargs = dict(n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16]), target_precision="float32")
+    kwargs = dict(n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16]))
+    kwargs["target_precision"] = "float32"
     model = SAP("MlpPolicy", last_step_env(terminate), **kwargs)
     if loaded:
         # A model loaded without an env builds its replay buffer later, when it is trained (rl-zoo3's enjoy).
