@@ -1,6 +1,6 @@
 """Checks of SAP's arguments: each bad value raises a ValueError that names the parameter."""
 
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
@@ -61,7 +61,7 @@ def _is_number(value: object) -> bool:
 
 
 def _is_whole_number(value: object) -> bool:
-    return _is_number(value) and float(value) == int(value)  # type: ignore[arg-type]
+    return _is_number(value) and float(cast(float, value)) == int(cast(float, value))
 
 
 def check_hyperparameters(

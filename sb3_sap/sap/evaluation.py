@@ -7,6 +7,7 @@ after each Polyak update of the critic it evaluates.
 
 import warnings
 from collections.abc import Callable
+from typing import cast
 
 import torch as th
 from torch import nn
@@ -44,6 +45,9 @@ class ParticleQEvaluator:
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
         self.critic = critic
+        # Each head is ReLU, Linear, ..., Linear(-> 1), in a ModuleList that does not say so.
+        self._heads: list[list[nn.Module]] = [list(cast(nn.Sequential, head)) for head in critic.heads]
+        self._last_layers = [cast(nn.Linear, head[-1]) for head in self._heads]
         self.precision = precision
         self.compile = compile
         self._workspaces: dict[str, th.Tensor] = {}
@@ -60,8 +64,7 @@ class ParticleQEvaluator:
 
     def _setup_bfloat16(self) -> None:
         self._fused = fused_linear_relu_available(self.critic.device)
-        for head in self.critic.heads:
-            modules = list(head)
+        for modules in self._heads:
             if not all(isinstance(module, (nn.Linear, nn.ReLU)) for module in modules):
                 raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
             # head = ReLU, Linear, ReLU, ..., Linear(-> 1): the middle Linears, each followed by a ReLU.
@@ -134,8 +137,8 @@ class ParticleQEvaluator:
     def _float32_workspace(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         n_states, n_particles = features.shape[0], particles.shape[0]
         q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
-        for index, (state_layer, action_layer, head) in enumerate(
-            zip(self.critic.state_layers, self.critic.action_layers, self.critic.heads, strict=True)
+        for index, (state_layer, action_layer, head, last) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self._heads, self._last_layers, strict=True)
         ):
             state_part, action_part = state_layer(features), action_layer(particles)
             first = self._workspace("first", (n_states, n_particles, state_part.shape[1]), features.dtype, features.device)
@@ -150,19 +153,18 @@ class ParticleQEvaluator:
                     hidden = hidden.relu_()
                 else:
                     hidden = module(hidden)
-            last = head[-1]
             q_values[index] = th.addmm(last.bias, hidden, last.weight.t()).view(n_states, n_particles)
         return q_values
 
     def _bfloat16(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[0])
-        for index, (state_layer, action_layer, layers, head) in enumerate(
-            zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self.critic.heads, strict=True)
+        for index, (state_layer, action_layer, layers, last) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self._last_layers, strict=True)
         ):
             hidden = self._first_bf16(state_layer(features), action_layer(particles))
             for weight, bias in layers:
                 hidden = self._linear_relu(hidden, weight, bias)
-            q_values[index] = self._last_fp32(hidden, head[-1].weight, head[-1].bias).view(q_values.shape[1:])
+            q_values[index] = self._last_fp32(hidden, last.weight, last.bias).view(q_values.shape[1:])
         return q_values
 
     def _linear_relu(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:

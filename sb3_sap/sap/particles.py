@@ -117,6 +117,8 @@ class ActionParticles(nn.Module):
     """
 
     optimizer: th.optim.Optimizer
+    target_means: th.Tensor
+    target_stds: th.Tensor
 
     def __init__(self, n_particles: int, action_dim: int, sigma_max: float) -> None:
         super().__init__()

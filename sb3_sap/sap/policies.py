@@ -5,6 +5,7 @@ from typing import Any
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
@@ -112,16 +113,18 @@ class ActionParticlePolicy(BasePolicy):
         self.critic.optimizer = self.optimizer_class(
             self.critic.parameters(),
             lr=lr_schedule(1),
+            # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
             **self.optimizer_kwargs,  # type: ignore[call-arg]
         )
         self.critic_target = self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
 
-        self.particles = ActionParticles(self.n_particles, self.action_space.shape[0], self.sigma_max)
+        self.particles = ActionParticles(self.n_particles, get_action_dim(self.action_space), self.sigma_max)
         self.particles.optimizer = self.optimizer_class(
             self.particles.parameters(),
             lr=self.particle_learning_rate,
+            # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
             **self.optimizer_kwargs,  # type: ignore[call-arg]
         )
         # A buffer, so that alpha travels with the weights (save, load, get_parameters).
@@ -182,6 +185,7 @@ class ActionParticlePolicy(BasePolicy):
         then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training.
         """
         features = self.critic.extract_features(observation, self.critic.features_extractor)
+        actions: th.Tensor
         if deterministic:
             actions = self.particles.means
             index = self.q_evaluator(features, actions).mean(dim=0).argmax(dim=1)
@@ -204,14 +208,30 @@ MlpPolicy = ActionParticlePolicy
 class CnnPolicy(ActionParticlePolicy):
     """ActionParticlePolicy with a NatureCNN features extractor, for image observations."""
 
-    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
+        **kwargs: Any,
+    ) -> None:
+        super().__init__(
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
+        )
 
 
 class MultiInputPolicy(ActionParticlePolicy):
     """ActionParticlePolicy with a CombinedExtractor, for Dict observations."""
 
     def __init__(
-        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        lr_schedule: Schedule,
+        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
+        **kwargs: Any,
     ) -> None:
-        super().__init__(*args, features_extractor_class=features_extractor_class, **kwargs)
+        super().__init__(
+            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
+        )

@@ -366,7 +366,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ent_coef = self.policy.ent_coef_tensor
         features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
         actions, _ = self.particles.sample(target=self.use_target_particles, noise=noise)
-        correction = 0.0
+        correction: float | th.Tensor = 0.0
         if self.target_subset is not None and self.target_subset < self.n_particles:
             subset = th.randperm(self.n_particles, device=actions.device)[: self.target_subset]
             actions = actions[subset]

@@ -20,5 +20,6 @@ def fused_polyak_update(params: Sequence[th.Tensor], target_params: Sequence[th.
         raise ValueError(f"params and target_params differ in length: {len(params)} != {len(target_params)}")
     if not params:
         return
-    th._foreach_mul_(target_params, 1 - tau)
-    th._foreach_add_(target_params, params, alpha=tau)
+    targets, sources = list(target_params), list(params)
+    th._foreach_mul_(targets, 1 - tau)
+    th._foreach_add_(targets, sources, alpha=tau)
