@@ -30,6 +30,8 @@ class DeterministicParticleActor(nn.Module):
         if not isinstance(policy.observation_space, spaces.Box):
             raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
         critic = copy.deepcopy(policy.critic).cpu().eval()
+        action_space = policy.action_space
+        assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"
         self.observation_space = policy.observation_space
         self.normalize_images = critic.normalize_images
         self.features_extractor = critic.features_extractor
@@ -38,10 +40,14 @@ class DeterministicParticleActor(nn.Module):
         means = policy.particles.means.detach().cpu().clone()
         with th.no_grad():
             action_parts = th.stack([layer(means) for layer in critic.action_layers])
+        self.means: th.Tensor
+        self.action_parts: th.Tensor
+        self.low: th.Tensor
+        self.high: th.Tensor
         self.register_buffer("means", means)
         self.register_buffer("action_parts", action_parts)
-        self.register_buffer("low", th.as_tensor(policy.action_space.low, dtype=th.float32))
-        self.register_buffer("high", th.as_tensor(policy.action_space.high, dtype=th.float32))
+        self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32))
+        self.register_buffer("high", th.as_tensor(action_space.high, dtype=th.float32))
 
     def forward(self, observation: th.Tensor) -> th.Tensor:
         """
@@ -91,6 +97,7 @@ def export_onnx(model: SAP | ActionParticlePolicy, path: str | Path, opset_versi
         external_data=False,
         verbose=False,
     )
+    assert program is not None, "the dynamo exporter returns its program"
     program.save(str(path))
     return path
 

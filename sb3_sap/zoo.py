@@ -33,7 +33,7 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
     :param additional_args: rl-zoo3's extra arguments (unused)
     :return: keyword arguments of :class:`sb3_sap.SAP`
     """
-    sampled = {
+    sampled: dict[str, Any] = {
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True),
         "particle_learning_rate": trial.suggest_float("particle_learning_rate", 1e-4, 1e-1, log=True),
