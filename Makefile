@@ -27,6 +27,8 @@ train: install
 lint: venv
 	$(BIN)/python -m pip install --quiet -e ".[tests]"
 	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	$(BIN)/mypy
 
 # Install what the tests need and run them.
 test: lint

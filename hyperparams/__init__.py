@@ -1,4 +1,8 @@
-"""The package's rl-zoo3 hyperparameter file, ``sap.yml`` (the repository's ``hyperparams/sap.yml``)."""
+"""
+The package's rl-zoo3 hyperparameter file, ``sap.yml``. This folder is the package ``sb3_sap.hyperparams``
+(``package_dir`` in setup.cfg), so the file that rl-zoo3 users find at ``hyperparams/sap.yml`` in the
+repository is the one that the package ships.
+"""
 
 from pathlib import Path
 from typing import Any

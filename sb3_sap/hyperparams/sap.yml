@@ -1,1 +1,0 @@
-../../hyperparams/sap.yml
