@@ -1,6 +1,8 @@
-"""Shared helpers of the benchmark scripts: the machine description and the peers' rl-zoo3 settings."""
+"""Shared helpers of the benchmark scripts: the machine description, the one results writer and the peers'
+rl-zoo3 settings."""
 
 import platform
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -11,13 +13,19 @@ import yaml
 
 from sb3_sap.hyperparams import parse_policy_kwargs
 
+RESULTS = Path(__file__).resolve().parent / "results"
+
 
 def machine_description() -> str:
+    """
+    :return: CPU model (and whether it has AMX), logical CPUs, torch and its thread count, Python, numpy
+    """
     cpu = platform.processor() or platform.machine()
     cpuinfo = Path("/proc/cpuinfo")
     if cpuinfo.exists():
-        names = [line.split(":", 1)[1].strip() for line in cpuinfo.read_text().splitlines() if line.startswith("model name")]
-        flags = next((line for line in cpuinfo.read_text().splitlines() if line.startswith("flags")), "")
+        lines = cpuinfo.read_text().splitlines()
+        names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
+        flags = next((line for line in lines if line.startswith("flags")), "")
         amx = " (AMX)" if "amx_bf16" in flags else ""
         cpu = f"{names[0] if names else cpu}{amx}, {len(names)} logical CPUs"
     return (
@@ -27,7 +35,80 @@ def machine_description() -> str:
 
 
 def command_line() -> str:
-    return "python " + " ".join(sys.argv)
+    """:return: the command that started this process, as a user would type it"""
+    argv = list(sys.argv)
+    module = getattr(sys.modules.get("__main__"), "__spec__", None)
+    if module is not None and module.name:
+        # ``python -m benchmarks.x`` leaves the file's path in argv[0]; show the module, as typed.
+        return " ".join(["python", "-m", module.name.removesuffix(".__main__"), *argv[1:]])
+    return " ".join(["python", *argv])
+
+
+def provenance(extra: str = "") -> list[str]:
+    """
+    The lines that open every results section: the command, the machine and what else the caller says.
+
+    :param extra: more about the measurement (budget, seeds, threads), appended after the machine
+    :return: Markdown lines (each but the last ends in a hard line break)
+    """
+    lines = [f"Command: `{command_line()}`  ", f"Machine: {machine_description()}"]
+    if extra:
+        lines[-1] += "  "
+        lines.append(extra)
+    return lines
+
+
+def marked(name: str, lines: list[str]) -> list[str]:
+    """:return: ``lines`` between the markers ``<!-- name -->`` and ``<!-- /name -->``"""
+    return [f"<!-- {name} -->", *lines, f"<!-- /{name} -->"]
+
+
+def marked_sections(text: str) -> dict[str, str]:
+    """
+    :param text: a Markdown document
+    :return: the text between each pair of markers ``<!-- name -->`` and ``<!-- /name -->``, by name
+    """
+    return {m.group(1): m.group(2) for m in re.finditer(r"<!-- ([\w.+-]+) -->\n(.*?)<!-- /\1 -->", text, flags=re.S)}
+
+
+def replace_section(text: str, name: str, body: str) -> str:
+    """
+    :param text: a Markdown document holding the markers of ``name``
+    :param name: the section's name
+    :param body: its new content (ending in a newline)
+    :return: ``text`` with the section's content replaced
+    """
+    begin, end = f"<!-- {name} -->\n", f"<!-- /{name} -->"
+    return re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: begin + body + end, text, flags=re.S)
+
+
+def write_results(
+    path: Path, lines: list[str], section: str | None = None, title: str | None = None, heading: str | None = None
+) -> None:
+    """
+    Write a results file, whole or one section of it.
+
+    :param path: the Markdown file
+    :param lines: its content; with ``section``, the content of that section (markers added here)
+    :param section: replace only the section of this name, keeping the rest of the file (added at the end
+        if the file has no such section yet)
+    :param title: the heading of a new file, when ``section`` is given and the file does not exist
+    :param heading: the heading put before a new section, outside its markers (so that a copy of the section
+        elsewhere, as in the README, does not bring the heading along)
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if section is None:
+        text = "\n".join(lines) + "\n"
+    else:
+        text = path.read_text() if path.exists() else f"# {title or path.stem}\n"
+        body = "\n".join(lines) + "\n"
+        if f"<!-- {section} -->" in text:
+            text = replace_section(text, section, body)
+        else:
+            head = [heading, ""] if heading else []
+            text = text.rstrip("\n") + "\n\n" + "\n".join([*head, *marked(section, lines)]) + "\n"
+    path.write_text(text)
+    print(text if section is None else "\n".join(lines))
 
 
 def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:

@@ -5,14 +5,14 @@ Usage: ``python -m sb3_sap.quickstart [--env Pendulum-v1] [--timesteps N] [--see
 
 import argparse
 
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
-
-from sb3_sap import SAP
-from sb3_sap.hyperparams import load_hyperparams
+from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 
 
 def main(argv: list[str] | None = None) -> float:
+    """
+    :param argv: command-line arguments (default: ``sys.argv[1:]``)
+    :return: the mean deterministic evaluation return
+    """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium environment id")
     parser.add_argument("--timesteps", type=float, default=None, help="training budget (default: sap.yml's n_timesteps)")
@@ -20,19 +20,17 @@ def main(argv: list[str] | None = None) -> float:
     parser.add_argument("--n-eval-episodes", type=int, default=10)
     args = parser.parse_args(argv)
 
-    params = load_hyperparams(args.env)
-    n_timesteps = args.timesteps if args.timesteps is not None else params.pop("n_timesteps")
-    params.pop("n_timesteps", None)
-    env = make_vec_env(args.env, n_envs=1, seed=args.seed)
-    model = SAP(env=env, seed=args.seed, verbose=0, **params)
-    model.learn(n_timesteps, progress_bar=True)
-    eval_env = make_vec_env(args.env, n_envs=1, seed=args.seed + 1000)
-    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=args.n_eval_episodes, deterministic=True)
-    print(
-        f"SAP on {args.env}, {int(n_timesteps)} steps, seed {args.seed}: "
-        f"mean deterministic return {mean_return:.1f} +/- {std_return:.1f} over {args.n_eval_episodes} episodes"
+    overrides = {} if args.timesteps is None else {"n_timesteps": args.timesteps}
+    params, n_timesteps = sap_hyperparams(args.env, **overrides)
+    # device "auto", as SB3's own default: the quick start uses a GPU where there is one.
+    result = train_and_evaluate(
+        args.env, params, n_timesteps, seed=args.seed, n_eval_episodes=args.n_eval_episodes, device="auto", progress_bar=True
     )
-    return mean_return
+    print(
+        f"SAP on {args.env}, {n_timesteps} steps, seed {args.seed}: mean deterministic return "
+        f"{result.mean_return:.1f} +/- {result.std_return:.1f} over {args.n_eval_episodes} episodes"
+    )
+    return result.mean_return
 
 
 if __name__ == "__main__":

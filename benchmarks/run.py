@@ -1,0 +1,261 @@
+"""A grid of training runs through rl-zoo3's training code, with records in rl-zoo3's log layout.
+
+Usage: ``python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 --seeds 0 10 20 --budget 50000``
+
+Each run is ``<log-folder>/<algo>/<env>_<n>/`` as ``python -m rl_zoo3.train -f <log-folder>`` writes it
+(``evaluations.npz``, the monitor file), plus SB3's ``progress.csv`` and ``record.json`` (exact config,
+wall time, steps/s, versions, machine). A SAP variant is an algorithm folder of its own (``sap-fixed``), so
+``python -m rl_zoo3.plots.all_plots -f <log-folder> --algos sap sap-fixed`` plots it. Finished runs are
+skipped; a crash is reported and the grid goes on. Runs go to a local process pool, or with
+``--ray-address`` to Ray.
+"""
+
+import argparse
+import inspect
+import json
+import multiprocessing
+import os
+import sys
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+from benchmarks.common import RESULTS, command_line
+from benchmarks.training import RECORD, RunSpec, execute
+from sb3_sap import SAP
+from sb3_sap.hyperparams import load_hyperparams
+
+RECORDS = RESULTS / "records"
+ALGOS = ("sap", "ddpg", "td3", "sac", "ppo", "trpo", "tqc", "crossq", "random")
+AUTHORS_SEEDS = (0, 10, 20, 30, 40)
+# The paper's Fig. 2 ablation and Fig. 3a/b particle counts; "default" is hyperparams/sap.yml as it is.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "fixed": {"particle_update": "none", "resampling": "none"},
+    "grad": {"particle_update": "naive", "resampling": "none"},
+    "grad+res": {"particle_update": "naive", "resampling": "random"},
+    "sap": {"particle_update": "weighted", "resampling": "random"},
+    "n16": {"n_particles": 16},
+    "n64": {"n_particles": 64},
+    "n128": {"n_particles": 128},
+}
+VARIANT_FOLDERS = {"fixed": "sap-fixed", "grad": "sap-grad", "grad+res": "sap-grad-res", "sap": "sap-weighted-res"}
+CRASHES = "crashed"
+
+
+def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
+    """
+    :param env_id: the task
+    :param variant: a key of ``VARIANTS``
+    :return: the variant's algorithm folder and its overrides. A variant that changes nothing in sap.yml's
+        entry for the task is the plain ``sap`` run (e.g. ``n128`` on HalfCheetah-v4), so it runs once.
+    """
+    overrides = VARIANTS[variant]
+    entry = load_hyperparams(env_id)
+    defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
+    if all(entry.get(key, defaults.get(key)) == value for key, value in overrides.items()):
+        return "sap", {}
+    return VARIANT_FOLDERS.get(variant, f"sap-{variant}"), dict(overrides)
+
+
+def build_grid(args: argparse.Namespace) -> list[RunSpec]:
+    """:return: the runs the command line asks for, each once"""
+    grid: dict[tuple[str, str, int], RunSpec] = {}
+    for env_id in args.envs:
+        for algo in args.algos:
+            for variant in args.variants if algo == "sap" else ["default"]:
+                folder, overrides = variant_spec(env_id, variant) if algo == "sap" else (algo, {})
+                for seed in args.seeds:
+                    grid.setdefault(
+                        (folder, env_id, seed),
+                        RunSpec(
+                            algo=algo,
+                            env_id=env_id,
+                            seed=seed,
+                            budget=args.budget,
+                            eval_freq=args.eval_freq,
+                            eval_episodes=args.eval_episodes,
+                            variant=variant if overrides else "default",
+                            folder=folder,
+                            hyperparams={**overrides, **(args.hyperparams or {})} if algo != "random" else {},
+                        ),
+                    )
+    return list(grid.values())
+
+
+def load_records(log_folder: Path) -> dict[tuple[str, str, int], tuple[Path, dict[str, Any]]]:
+    """:return: every finished run's folder and record, by (algorithm folder, env, seed)"""
+    records = {}
+    for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
+        record = json.loads(path.read_text())
+        records[(record["folder"], record["env_id"], record["seed"])] = (path.parent, record)
+    return records
+
+
+@dataclass
+class Summary:
+    """What a grid did: runs by outcome (``conflicts``: finished runs with other settings, left alone)."""
+
+    finished: list[RunSpec] = field(default_factory=list)
+    skipped: list[RunSpec] = field(default_factory=list)
+    conflicts: list[RunSpec] = field(default_factory=list)
+    crashed: dict[str, str] = field(default_factory=dict)
+
+
+def crash_path(log_folder: Path, spec: RunSpec) -> Path:
+    return log_folder / CRASHES / f"{spec.folder}_{spec.env_id}_seed{spec.seed}.json"
+
+
+def save(log_folder: Path, result: dict[str, Any]) -> Path:
+    """Write a finished run's files in rl-zoo3's layout, as the next run number of its algorithm and env."""
+    from rl_zoo3.utils import get_latest_run_id
+
+    spec: RunSpec = result["spec"]
+    log_path = log_folder / spec.folder
+    run_path = log_path / f"{spec.env_id}_{get_latest_run_id(str(log_path), spec.env_id) + 1}"
+    for name, content in result["files"].items():
+        (run_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (run_path / name).write_bytes(content)
+    crash_path(log_folder, spec).unlink(missing_ok=True)
+    return run_path
+
+
+def local_pool(specs: list[RunSpec], command: str, workers: int) -> Iterator[tuple[RunSpec, dict[str, Any]]]:
+    """Run ``specs`` in a process pool, yielding each result as it comes."""
+    # spawn: a forked child would inherit torch's thread pool and the parent's state.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context) as pool:
+        futures = {pool.submit(execute, spec, command): spec for spec in specs}
+        for future in as_completed(futures):
+            try:
+                yield futures[future], future.result()
+            except Exception as error:  # the worker process itself died
+                yield futures[future], {"status": "crashed", "error": repr(error), "log_tail": ""}
+
+
+def ray_tasks(specs: list[RunSpec], command: str, address: str, workers: int) -> Iterator[tuple[RunSpec, dict[str, Any]]]:
+    """Run ``specs`` as Ray tasks, one CPU each, yielding each result as it comes."""
+    try:
+        import ray
+    except ImportError as error:
+        raise SystemExit("--ray-address needs Ray: pip install 'sb3-sap[ray]'") from error
+    import benchmarks
+    import sb3_sap
+
+    if address == "local":
+        # A private instance; its workers find this checkout as the driver does.
+        path = os.pathsep.join([str(Path(benchmarks.__file__).parents[1]), os.environ.get("PYTHONPATH", "")])
+        ray.init(num_cpus=workers, include_dashboard=False, runtime_env={"env_vars": {"PYTHONPATH": path}})
+    else:
+        # The cluster's nodes need the dependencies (pip install "sb3-sap[zoo,benchmarks]"); the code of this
+        # checkout travels with the tasks.
+        modules = [str(Path(module.__file__).parent) for module in (benchmarks, sb3_sap)]
+        ray.init(address=address, runtime_env={"py_modules": modules, "excludes": ["results/"]})
+    # Ray retries a task whose worker or node died; an exception of the run itself is a crash, not retried.
+    remote = ray.remote(num_cpus=1, max_retries=3)(execute)
+    try:
+        refs = {remote.remote(spec, command): spec for spec in specs}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            try:
+                yield refs[done[0]], ray.get(done[0])
+            except Exception as error:
+                yield refs[done[0]], {"status": "crashed", "error": repr(error), "log_tail": ""}
+    finally:
+        ray.shutdown()
+
+
+def run_grid(
+    specs: list[RunSpec], log_folder: Path, ray_address: str | None = None, workers: int | None = None, command: str = ""
+) -> Summary:
+    """
+    Run the specs that have no finished record yet, and write each record as it comes.
+
+    :param specs: the grid
+    :param log_folder: rl-zoo3's ``-f`` folder
+    :param ray_address: ``auto``, a cluster's address or ``local`` for Ray; None for the local process pool
+    :param workers: runs side by side (default: one per CPU)
+    :param command: the command line, for the records
+    :return: what happened to each run
+    """
+    summary = Summary()
+    records = load_records(log_folder)
+    todo = []
+    for spec in specs:
+        found = records.get((spec.folder, spec.env_id, spec.seed))
+        if found is None:
+            todo.append(spec)
+        elif all(found[1].get(key) == value for key, value in spec.settings().items()):
+            summary.skipped.append(spec)
+        else:
+            summary.conflicts.append(spec)
+            print(f"conflict: {found[0]} holds a finished run with other settings; left alone (use another -f)")
+    if summary.skipped:
+        print(f"{len(summary.skipped)} of {len(specs)} runs already finished in {log_folder}: skipped")
+    if not todo:
+        return summary
+    workers = workers or os.cpu_count() or 1
+    results = local_pool(todo, command, workers) if ray_address is None else ray_tasks(todo, command, ray_address, workers)
+    with tqdm(total=len(todo), desc="runs", unit="run") as bar:
+        for spec, result in results:
+            name = f"{spec.folder} {spec.env_id} seed {spec.seed}"
+            if result["status"] == "finished":
+                path = save(log_folder, result)
+                summary.finished.append(spec)
+                bar.write(f"finished {name}: {path}, final return {result['record']['final_return']}")
+            else:
+                summary.crashed[name] = result["error"]
+                path = crash_path(log_folder, spec)
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.write_text(
+                    json.dumps({"spec": spec.settings(), **{k: result[k] for k in ("error", "log_tail")}}, indent=2)
+                )
+                bar.write(f"CRASHED {name} (details in {path}):\n{result['error'].strip().splitlines()[-1]}")
+            bar.update()
+    return summary
+
+
+def parser() -> argparse.ArgumentParser:
+    from rl_zoo3.utils import StoreDict
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--algos", nargs="+", default=list(ALGOS), choices=ALGOS, help="random: the random policy's score")
+    parser.add_argument("--envs", nargs="+", default=["Pendulum-v1"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=list(AUTHORS_SEEDS), help="default: the authors' seeds")
+    parser.add_argument("--budget", type=int, default=None, help="training steps (default: each file's n_timesteps)")
+    parser.add_argument("--eval-freq", type=int, default=5000, help="steps between evaluations (authors: 5000)")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (authors: 10)")
+    parser.add_argument("-f", "--log-folder", type=Path, default=RECORDS, help="rl-zoo3's log folder")
+    parser.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS), help="SAP variants")
+    parser.add_argument(
+        "-params", "--hyperparams", nargs="+", action=StoreDict, help="override hyperparameters of every algorithm (key:value)"
+    )
+    parser.add_argument("--ray-address", default=None, help="'auto', a cluster address, or 'local' for a private instance")
+    parser.add_argument("--workers", type=int, default=None, help="runs side by side (default: one per CPU)")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> Summary:
+    """
+    :param argv: command-line arguments
+    :return: what happened to each run
+    """
+    args = parser().parse_args(argv)
+    specs = build_grid(args)
+    summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line())
+    print(
+        f"{len(summary.finished)} finished, {len(summary.skipped)} skipped, {len(summary.conflicts)} conflicts, "
+        f"{len(summary.crashed)} crashed"
+    )
+    for name, error in summary.crashed.items():
+        print(f"  crashed: {name}: {error.strip().splitlines()[-1]}")
+    return summary
+
+
+if __name__ == "__main__":
+    sys.exit(1 if main().crashed else 0)

@@ -1,0 +1,269 @@
+"""One benchmark run: rl-zoo3's own ExperimentManager trains and evaluates; this module keeps the small record.
+
+A run happens in a temporary folder and hands back its record as bytes, so that the same function serves a
+local process and a Ray task on another machine; :mod:`benchmarks.run` writes the record into the log folder.
+"""
+
+import argparse
+import contextlib
+import functools
+import inspect
+import io
+import json
+import platform
+import tempfile
+import time
+import traceback
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import EvalCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.logger import configure
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from stable_baselines3.common.utils import set_random_seed
+
+from benchmarks.common import machine_description
+from benchmarks.params import count_parameters
+
+RECORD = "record.json"
+# What a run keeps: rl-zoo3's evaluations and monitor files, SB3's csv log, rl-zoo3's config. No model files.
+KEPT = ("evaluations.npz", "*.monitor.csv", "progress.csv", "*/config.yml", "*/args.yml")
+PACKAGES = ("stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3-sap", "gymnasium", "mujoco", "torch", "numpy")
+# Below a task's n_timesteps, every off-policy algorithm's warm-up is capped at this fraction of the budget.
+LEARNING_STARTS_FRACTION = 10
+
+
+@dataclass
+class RunSpec:
+    """
+    One run of the grid. ``settings()`` is what a finished run must match to be skipped.
+
+    :param algo: rl-zoo3's name of the algorithm, or ``random`` for the random policy's evaluation
+    :param env_id: Gymnasium environment id
+    :param seed: seed of the run
+    :param budget: training steps (None: the hyperparameter file's ``n_timesteps``)
+    :param eval_freq: steps between evaluations
+    :param eval_episodes: episodes of each evaluation
+    :param variant: name of the SAP variant (``default``: hyperparams/sap.yml as it is)
+    :param folder: the algorithm's folder in rl-zoo3's layout (``sap-fixed`` for a variant)
+    :param hyperparams: values that replace the hyperparameter file's (the variant's and the user's)
+    """
+
+    algo: str
+    env_id: str
+    seed: int
+    budget: int | None
+    eval_freq: int
+    eval_episodes: int
+    variant: str = "default"
+    folder: str = ""
+    hyperparams: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.folder = self.folder or self.algo
+
+    def settings(self) -> dict[str, Any]:
+        """:return: the spec as JSON-compatible values"""
+        return json.loads(json.dumps(asdict(self), default=str))
+
+
+@functools.cache
+def experiment_manager_class() -> type:
+    """
+    Built on demand, so that importing this module (as the driver does) imports no rl-zoo3.
+
+    :return: a subclass of rl-zoo3's ExperimentManager that applies the budget rule, keeps no model files and
+        times the evaluations
+    """
+    from rl_zoo3.exp_manager import ExperimentManager
+    from rl_zoo3.utils import ALGOS
+
+    class Manager(ExperimentManager):
+        def __init__(self, *args: Any, budget: int | None = None, **kwargs: Any) -> None:
+            super().__init__(*args, **kwargs)
+            self.budget = budget
+            self.budget_rule: dict[str, list[int]] = {}
+            self.eval_seconds = 0.0
+
+        def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+            hyperparams, _ = super().read_hyperparameters()
+            file_steps = int(hyperparams["n_timesteps"])
+            if self.budget is not None:
+                hyperparams["n_timesteps"] = self.budget
+                self.budget_rule["n_timesteps"] = [file_steps, self.budget]
+                algo_class = ALGOS[self.algo]
+                if self.budget < file_steps and issubclass(algo_class, OffPolicyAlgorithm):
+                    default = inspect.signature(algo_class.__init__).parameters["learning_starts"].default
+                    learning_starts = int(hyperparams.get("learning_starts", default))
+                    capped = min(learning_starts, self.budget // LEARNING_STARTS_FRACTION)
+                    if capped != learning_starts:
+                        hyperparams["learning_starts"] = capped
+                        self.budget_rule["learning_starts"] = [learning_starts, capped]
+            # rl-zoo3 saves this sorted copy as config.yml: it must show the values the run used.
+            return hyperparams, OrderedDict(sorted(hyperparams.items()))
+
+        def create_callbacks(self) -> None:
+            super().create_callbacks()
+            for callback in self.callbacks:
+                if isinstance(callback, EvalCallback):
+                    callback.best_model_save_path = None  # the records keep no model files
+                    callback._on_step = self._timed(callback._on_step)  # type: ignore[method-assign]
+
+        def _timed(self, on_step: Any) -> Any:
+            # Evaluation time is kept apart, so that steps/s is the training's alone.
+            def timed_on_step() -> bool:
+                start = time.perf_counter()
+                result = on_step()
+                self.eval_seconds += time.perf_counter() - start
+                return result
+
+            return timed_on_step
+
+    return Manager
+
+
+class RandomPolicy:
+    """Uniform random actions, with the ``predict`` of SB3's models, for ``evaluate_policy``."""
+
+    def __init__(self, action_space: gym.spaces.Space, seed: int) -> None:
+        self.action_space = action_space
+        self.action_space.seed(seed)
+
+    def predict(self, observation: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = False):
+        return np.stack([self.action_space.sample() for _ in range(len(observation))]), None
+
+
+def versions() -> dict[str, str]:
+    """:return: the version of each package a run depends on"""
+    found = {"python": platform.python_version()}
+    for name in PACKAGES:
+        with contextlib.suppress(PackageNotFoundError):
+            found[name] = version(name)
+    return found
+
+
+def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
+    """
+    Train and evaluate with rl-zoo3's ExperimentManager, as ``python -m rl_zoo3.train`` does.
+
+    :param spec: the run
+    :param folder: the log folder of this run alone
+    :return: the run's folder and what its record says beyond the spec
+    """
+    import rl_zoo3.import_envs  # noqa: F401  (rl-zoo3's train registers its envs the same way)
+
+    from sb3_sap.zoo import register
+
+    register()  # a Ray worker on another machine may lack the start-up hook
+    set_random_seed(spec.seed)
+    args = argparse.Namespace(**spec.settings())
+    manager = experiment_manager_class()(
+        args,
+        spec.algo,
+        spec.env_id,
+        str(folder),
+        eval_freq=spec.eval_freq,
+        n_eval_episodes=spec.eval_episodes,
+        hyperparams=dict(spec.hyperparams) or None,
+        seed=spec.seed,
+        log_interval=1,  # one line of progress.csv per episode, for the particle curves of Fig. 1
+        verbose=0,
+        device="cpu",
+        budget=spec.budget,
+    )
+    model, saved_hyperparams = manager.setup_experiment()
+    model.set_logger(configure(manager.save_path, ["csv"]))
+    parameters = count_parameters(model)
+    start = time.perf_counter()
+    manager.learn(model)
+    learn_seconds = time.perf_counter() - start
+    if model.num_timesteps < manager.n_timesteps:
+        # rl-zoo3 stops quietly on KeyboardInterrupt; a run cut short is not a finished run.
+        raise RuntimeError(f"training stopped at {model.num_timesteps} of {manager.n_timesteps} steps")
+    train_seconds = learn_seconds - manager.eval_seconds
+    return Path(manager.save_path), {
+        "n_timesteps": int(manager.n_timesteps),
+        "budget_rule": manager.budget_rule,
+        "config": json.loads(json.dumps(saved_hyperparams, default=str)),
+        "parameters": parameters,
+        "learn_seconds": learn_seconds,
+        "eval_seconds": manager.eval_seconds,
+        "steps_per_second": model.num_timesteps / train_seconds,
+    }
+
+
+def random_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
+    """
+    Evaluate a uniform random policy with the runs' evaluation protocol: the random score of normalisation.
+
+    :param spec: the run (``budget`` and ``eval_freq`` unused)
+    :param folder: the log folder of this run alone
+    :return: the run's folder and what its record says beyond the spec
+    """
+    save_path = folder / spec.folder / f"{spec.env_id}_1"
+    save_path.mkdir(parents=True)
+    env = make_vec_env(spec.env_id, n_envs=1, seed=spec.seed, monitor_dir=str(save_path))
+    start = time.perf_counter()
+    returns, lengths = evaluate_policy(
+        RandomPolicy(env.action_space, spec.seed), env, n_eval_episodes=spec.eval_episodes, return_episode_rewards=True
+    )
+    seconds = time.perf_counter() - start
+    # The layout of rl-zoo3's EvalCallback: one evaluation, at step 0.
+    np.savez(
+        save_path / "evaluations.npz", timesteps=np.array([0]), results=np.array([returns]), ep_lengths=np.array([lengths])
+    )
+    return save_path, {"n_timesteps": 0, "budget_rule": {}, "config": {}, "parameters": {}, "eval_seconds": seconds}
+
+
+def execute(spec: RunSpec, command: str) -> dict[str, Any]:
+    """
+    Run one spec in a temporary folder, catching its failure.
+
+    :param spec: the run
+    :param command: the command that started the grid, for the record
+    :return: ``status`` (``finished`` or ``crashed``), ``record`` (the JSON record), ``files`` (relative path
+        to bytes, the record included) or ``error`` and ``log_tail``
+    """
+    th.set_num_threads(1)  # runs go side by side, one per core
+    log = io.StringIO()
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        try:
+            with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+                run = random_run if spec.algo == "random" else zoo_run
+                save_path, measured = run(spec, Path(tmp))
+        except Exception:
+            return {"status": "crashed", "spec": spec, "error": traceback.format_exc(), "log_tail": log.getvalue()[-4000:]}
+        record = {
+            "status": "finished",
+            **spec.settings(),
+            **measured,
+            "wall_seconds": time.perf_counter() - start,
+            "final_return": final_return(save_path),
+            "command": command,
+            "machine": machine_description(),
+            "host": platform.node(),
+            "versions": versions(),
+            "finished_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+        files = {str(path.relative_to(save_path)): path.read_bytes() for pattern in KEPT for path in save_path.glob(pattern)}
+    files[RECORD] = (json.dumps(record, indent=2) + "\n").encode()
+    return {"status": "finished", "spec": spec, "record": record, "files": files}
+
+
+def final_return(save_path: Path) -> float | None:
+    """:return: the mean return of the last evaluation in ``evaluations.npz``, or None if there was none"""
+    path = save_path / "evaluations.npz"
+    if not path.exists():
+        return None
+    results = np.load(path)["results"]
+    return float(results[-1].mean()) if len(results) else None
