@@ -1,6 +1,6 @@
 """ent_coef="auto" against the authors' fixed grid of alpha, and the choice of target_entropy's default.
 
-Usage: ``python benchmarks/ent_coef_auto.py [--seeds 0 1 2] [--workers 2]``
+Usage: ``python -m benchmarks.ent_coef_auto [--seeds 0 1 2] [--workers 2]``
 
 Every run uses sap.yml's Pendulum-v1 entry (N = 16, 10k steps; on InvertedPendulum-v4 too) and changes only
 ent_coef / target_entropy. The return is the mean of 10 deterministic evaluation episodes (eval seed =
@@ -15,12 +15,9 @@ from pathlib import Path
 
 import numpy as np
 import torch as th
-from common import command_line, machine_description
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 
-from sb3_sap import SAP
-from sb3_sap.hyperparams import load_hyperparams
+from benchmarks.common import RESULTS, marked, provenance, write_results
+from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 from sb3_sap.sap.sap import TARGET_ENTROPY_FRACTION
 
 FRACTIONS = (0.25, 0.5, 0.75)
@@ -30,15 +27,10 @@ TASKS = ("Pendulum-v1", "InvertedPendulum-v4")
 
 def run(task: str, ent_coef: float | str, fraction: float | None, seed: int) -> float:
     th.set_num_threads(1)
-    params = load_hyperparams("Pendulum-v1")
-    n_timesteps = params.pop("n_timesteps")
-    params["ent_coef"] = ent_coef
+    params, n_timesteps = sap_hyperparams("Pendulum-v1", ent_coef=ent_coef)
     if fraction is not None:
         params["target_entropy"] = fraction * math.log(params["n_particles"])
-    model = SAP(env=make_vec_env(task, seed=seed), seed=seed, device="cpu", **params)
-    model.learn(n_timesteps)
-    mean_return, _ = evaluate_policy(model, make_vec_env(task, seed=seed + 1000), n_eval_episodes=10)
-    return float(mean_return)
+    return train_and_evaluate(task, params, n_timesteps, seed=seed, n_eval_episodes=10).mean_return
 
 
 def row(label: str, returns: list[float]) -> str:
@@ -51,7 +43,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), help="tasks of part 2")
     parser.add_argument("--no-fraction-sweep", action="store_true", help="skip part 1")
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "ent_coef_auto.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "ent_coef_auto.md")
     args = parser.parse_args()
 
     jobs = {}
@@ -70,28 +62,28 @@ def main() -> None:
     lines = [
         '# ent_coef="auto" against the authors\' grid of alpha',
         "",
-        f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()} (1 thread per run)  ",
-        f"Budget: sap.yml's Pendulum-v1 entry (N = 16, 10k steps) on each task; seeds {args.seeds}; "
-        "mean of 10 deterministic evaluation episodes.",
+        *provenance(
+            f"1 thread per run; budget: sap.yml's Pendulum-v1 entry (N = 16, 10k steps) on each task; seeds {args.seeds}; "
+            "mean of 10 deterministic evaluation episodes."
+        ),
         "",
     ]
     if not args.no_fraction_sweep:
         lines += [
             '## 1. Default of target_entropy: a fraction of log N (Pendulum-v1, ent_coef="auto")',
             "",
-            *header,
-            *[row(f"{f} log N", [results[("fraction", f, s)] for s in args.seeds]) for f in FRACTIONS],
+            *marked(
+                "ent-coef-fraction",
+                [*header, *[row(f"{f} log N", [results[("fraction", f, s)] for s in args.seeds]) for f in FRACTIONS]],
+            ),
             "",
             f"Chosen default: TARGET_ENTROPY_FRACTION = {TARGET_ENTROPY_FRACTION}.",
         ]
     for task in args.tasks:
-        lines += ["", f"## 2. {task}: auto against fixed alpha", "", *header]
-        lines.append(row(f"auto ({TARGET_ENTROPY_FRACTION} log N)", [results[(task, "auto", s)] for s in args.seeds]))
-        lines += [row(f"alpha = {alpha}", [results[(task, alpha, s)] for s in args.seeds]) for alpha in GRID]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+        table = [*header, row(f"auto ({TARGET_ENTROPY_FRACTION} log N)", [results[(task, "auto", s)] for s in args.seeds])]
+        table += [row(f"alpha = {alpha}", [results[(task, alpha, s)] for s in args.seeds]) for alpha in GRID]
+        lines += ["", f"## 2. {task}: auto against fixed alpha", "", *marked(f"ent-coef-{task}", table)]
+    write_results(args.out, lines)
 
 
 if __name__ == "__main__":

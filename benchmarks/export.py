@@ -1,6 +1,6 @@
 """Size and one-observation latency of SAP's exported policy next to SB3 SAC's exported actor (HalfCheetah-v4).
 
-Usage: ``python benchmarks/export.py [--out benchmarks/results/export.md]``
+Usage: ``python -m benchmarks.export [--out benchmarks/results/export.md]``
 Both networks are exported at their HalfCheetah-v4 sizes (SAP: sap.yml, N = 128, a 400-300-300 Q; SAC:
 SB3's default 256-256 actor); weights are as initialised, which changes neither size nor speed. Latency
 is the median of 2,000 calls on one observation after 100 warm-up calls, onnxruntime with one thread and
@@ -17,13 +17,13 @@ import gymnasium as gym
 import numpy as np
 import onnxruntime as ort
 import torch as th
-from common import command_line, machine_description
 from stable_baselines3 import SAC
 from torch import nn
 
+from benchmarks.common import RESULTS, marked, provenance, write_results
 from sb3_sap import SAP
+from sb3_sap.evaluation import sap_hyperparams
 from sb3_sap.export import export_onnx, export_torchscript
-from sb3_sap.hyperparams import load_hyperparams
 
 ENV_ID = "HalfCheetah-v4"
 
@@ -73,10 +73,9 @@ def measure(name: str, onnx_path: Path, script_path: Path, obs: np.ndarray, n_pa
 
 def main() -> None:
     parser = argparse.ArgumentParser()
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "export.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "export.md")
     args = parser.parse_args()
-    params = load_hyperparams(ENV_ID)
-    params.pop("n_timesteps")
+    params, _ = sap_hyperparams(ENV_ID)
     sap = SAP(env=gym.make(ENV_ID), device="cpu", seed=0, **params)
     sac = SAC("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0)
     obs = sap.observation_space.sample()[None].astype(np.float32)
@@ -117,19 +116,22 @@ def main() -> None:
     lines = [
         "# Exported policies: file size and one-observation latency (HalfCheetah-v4)",
         "",
-        f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()} (export timed with 1 thread)",
+        *provenance("Export timed with 1 thread."),
         "",
-        "| policy | parameters in the graph | ONNX (KiB) | ONNX latency (us) | TorchScript (KiB) | TorchScript latency (us) |",
-        "|---|---|---|---|---|---|",
-        *rows,
-        "",
-        "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i)), so it is larger than",
-        "SAC's actor; the parameter count of SAP includes the particle means and stds it was trained with.",
+        *marked(
+            "export",
+            [
+                "| policy | parameters in the graph | ONNX (KiB) | ONNX latency (us) | TorchScript (KiB) "
+                "| TorchScript latency (us) |",
+                "|---|---|---|---|---|---|",
+                *rows,
+                "",
+                "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i)), so it is larger than",
+                "SAC's actor; the parameter count of SAP includes the particle means and stds it was trained with.",
+            ],
+        ),
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results(args.out, lines)
 
 
 if __name__ == "__main__":

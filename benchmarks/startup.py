@@ -1,13 +1,12 @@
 """What the rl-zoo3 start-up hook costs a Python process that never uses rl-zoo3.
 
-Usage: ``python benchmarks/startup.py [--runs 60] [--out benchmarks/results/startup.md]``
+Usage: ``python -m benchmarks.startup [--runs 60] [--out benchmarks/results/startup.md]``
 Two bare virtual environments of this interpreter are made: one empty, one with the two files that
 sb3-sap adds to site-packages for the hook (``sb3_sap_zoo.pth``, ``sb3_sap_zoo_hook.py``). Their
 ``python -c pass`` start-up is timed in alternation, and ``-X importtime`` reports the hook's own import.
 """
 
 import argparse
-import platform
 import py_compile
 import shutil
 import statistics
@@ -17,6 +16,8 @@ import sysconfig
 import tempfile
 import time
 from pathlib import Path
+
+from benchmarks.common import RESULTS, marked, provenance, write_results
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,7 +44,7 @@ def start_up(python: Path) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--runs", type=int, default=60)
-    parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "startup.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "startup.md")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         bare = make_venv(Path(tmp) / "bare", with_hook=False)
@@ -68,22 +69,23 @@ def main() -> None:
     lines = [
         "# Interpreter start-up with and without sb3-sap's rl-zoo3 hook",
         "",
-        f"Command: `python benchmarks/{Path(__file__).name} --runs {args.runs}`  ",
-        f"Machine: {platform.machine()}, Python {platform.python_version()} ({sysconfig.get_platform()}); "
-        f"median of {args.runs} alternating runs of `python -c pass`.",
+        *provenance(f"Platform {sysconfig.get_platform()}; median of {args.runs} alternating runs of `python -c pass`."),
         "",
-        "| site-packages | median start-up (ms) |",
-        "|---|---|",
-        f"| without sb3-sap | {bare_ms:.1f} |",
-        f"| with sb3-sap's hook | {hooked_ms:.1f} |",
-        f"| difference | {hooked_ms - bare_ms:+.1f} |",
+        *marked(
+            "startup",
+            [
+                "| site-packages | median start-up (ms) |",
+                "|---|---|",
+                f"| without sb3-sap | {bare_ms:.1f} |",
+                f"| with sb3-sap's hook | {hooked_ms:.1f} |",
+                f"| difference | {hooked_ms - bare_ms:+.1f} |",
+            ],
+        ),
         "",
         f"Heavy modules imported at start-up with the hook: {modules} (torch, rl_zoo3 and sb3_sap stay unimported).  ",
         f"`-X importtime` of the hook (self us, cumulative us, module): `{hook_line.split(':', 1)[1].strip()}`",
     ]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    write_results(args.out, lines)
 
 
 if __name__ == "__main__":

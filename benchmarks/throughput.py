@@ -1,8 +1,8 @@
 """Training throughput of SAP against SB3's SAC, TD3 and DDPG on HalfCheetah-v4, predict() latency, and
 what SAP's fast-path options do to the return.
 
-Usage: ``python benchmarks/throughput.py speed [--rounds 5] [--steps 200]`` and
-``python benchmarks/throughput.py returns [--seeds 0 1 2]`` and ``python benchmarks/throughput.py profile``.
+Usage: ``python -m benchmarks.throughput speed [--rounds 5] [--steps 200]`` and
+``python -m benchmarks.throughput returns [--seeds 0 1 2]`` and ``python -m benchmarks.throughput profile``.
 Each part rewrites its own section of
 ``benchmarks/results/throughput.md``.
 
@@ -21,7 +21,6 @@ The return is the mean of 10 (Pendulum) or 3 (HalfCheetah) deterministic evaluat
 """
 
 import argparse
-import re
 import statistics
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -31,16 +30,20 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
-from common import command_line, machine_description, zoo_hyperparams
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
 
+from benchmarks.common import RESULTS, provenance, write_results, zoo_hyperparams
 from sb3_sap import SAP
+from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 from sb3_sap.hyperparams import load_hyperparams
 
 ENV_ID = "HalfCheetah-v4"
+HEADINGS = {
+    "speed": "## Steps per second and predict() latency",
+    "returns": "## What each fast path does to the return",
+    "profile": "## Where a SAP step goes (N = 128)",
+}
 
 
 def sap_variants() -> dict[str, dict[str, Any]]:
@@ -107,29 +110,12 @@ def option_params(option: dict[str, Any], n_particles: int) -> dict[str, Any]:
 
 def seeded_return(env_id: str, option: dict[str, Any], seed: int, timesteps: int | None, episodes: int) -> float:
     th.set_num_threads(1)  # runs go side by side, one per core
-    params = load_hyperparams(env_id)
-    n_timesteps = int(timesteps if timesteps is not None else params.pop("n_timesteps"))
-    params.pop("n_timesteps", None)
+    overrides: dict[str, Any] = {} if timesteps is None else {"n_timesteps": timesteps}
     if env_id == ENV_ID:
-        params["n_particles"] = 128
+        overrides["n_particles"] = 128
+    params, n_timesteps = sap_hyperparams(env_id, **overrides)
     params.update(option_params(option, params["n_particles"]))
-    model = SAP(env=make_vec_env(env_id, seed=seed), seed=seed, device="cpu", **params)
-    model.learn(n_timesteps)
-    mean_return, _ = evaluate_policy(model, make_vec_env(env_id, seed=seed + 1000), n_eval_episodes=episodes)
-    return float(mean_return)
-
-
-def write_section(path: Path, name: str, lines: list[str]) -> None:
-    """Replace the section ``name`` of the results file (between HTML comment markers), keeping the others."""
-    text = path.read_text() if path.exists() else "# Training throughput on HalfCheetah-v4\n"
-    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
-    block = "\n".join([begin, *lines, end])
-    if begin in text:
-        text = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, text, flags=re.S)
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text)
+    return train_and_evaluate(env_id, params, n_timesteps, seed=seed, n_eval_episodes=episodes).mean_return
 
 
 def speed(args: argparse.Namespace) -> list[str]:
@@ -145,12 +131,10 @@ def speed(args: argparse.Namespace) -> list[str]:
 
     sac = statistics.median(rates["SAC"])
     lines = [
-        "## Steps per second and predict() latency",
-        "",
-        f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()}  ",
-        f"Budget: {args.rounds} rounds x {args.steps} timed steps per model, after {args.learning_starts + 50} warm-up "
-        f"steps; seed {args.seed}; one process, models in turn. Figures are medians over rounds.",
+        *provenance(
+            f"Budget: {args.rounds} rounds x {args.steps} timed steps per model, after {args.learning_starts + 50} warm-up "
+            f"steps; seed {args.seed}; one process, models in turn. Figures are medians over rounds."
+        ),
         "",
         "| model | steps/s (median) | min | max | / SAC | predict 1 obs (ms) | predict 256 obs (ms) |",
         "|---|---|---|---|---|---|---|",
@@ -166,13 +150,12 @@ def speed(args: argparse.Namespace) -> list[str]:
 
 def returns(args: argparse.Namespace) -> list[str]:
     lines = [
-        "## What each fast path does to the return",
-        "",
-        f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()}; {args.workers} runs side by side, 1 thread each  ",
-        f"Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, mean of 10 deterministic episodes. "
-        f"HalfCheetah-v4: sap.yml with N = 128, {args.cheetah_steps} steps (10k of them warm-up), "
-        f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes.",
+        *provenance(
+            f"{args.workers} runs side by side, 1 thread each. Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, "
+            "mean of 10 deterministic episodes. "
+            f"HalfCheetah-v4: sap.yml with N = 128, {args.cheetah_steps} steps (10k of them warm-up), "
+            f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes."
+        ),
         "",
         "| option | Pendulum-v1 per seed | Pendulum-v1 mean | HalfCheetah-v4 per seed | HalfCheetah-v4 mean |",
         "|---|---|---|---|---|",
@@ -207,12 +190,10 @@ def profile(args: argparse.Namespace) -> list[str]:
     base = load_hyperparams(ENV_ID)
     base.pop("n_timesteps")
     lines = [
-        "## Where a SAP step goes (N = 128)",
-        "",
-        f"Command: `{command_line()}`  ",
-        f"Machine: {machine_description()}  ",
-        "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,",
-        "so its share per environment step is a hundredth of its time.",
+        *provenance(
+            "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,\n"
+            "so its share per environment step is a hundredth of its time."
+        ),
         "",
         "| phase (ms) | exact | bf16 + compile |",
         "|---|---|---|",
@@ -268,11 +249,12 @@ def main() -> None:
     parser.add_argument("--cheetah-seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--cheetah-steps", type=int, default=20_000)
     parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "throughput.md")
+    parser.add_argument("--out", type=Path, default=RESULTS / "throughput.md")
     args = parser.parse_args()
     lines = {"speed": speed, "returns": returns, "profile": profile}[args.part](args)
-    write_section(args.out, args.part, lines)
-    print("\n".join(lines))
+    write_results(
+        args.out, lines, section=args.part, title="Training throughput on HalfCheetah-v4", heading=HEADINGS[args.part]
+    )
 
 
 if __name__ == "__main__":

@@ -1,0 +1,186 @@
+"""Reading the runs' records back: final returns, learning curves, particle diagnostics, normalised scores.
+
+The records are what :mod:`benchmarks.run` writes in rl-zoo3's log layout; nothing here trains.
+"""
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from benchmarks.run import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
+from benchmarks.training import RECORD
+
+# Normalisation: (score - random) / (reference - random). rl-zoo3 has none for MuJoCo, so the reference is
+# SB3's SAC in rl-zoo3's own benchmark table (rl-baselines3-zoo, benchmark.md: 1M steps on the v3 MuJoCo
+# tasks, 20k on Pendulum-v1; mean over its evaluation episodes). The v4 tasks run the same model as v3 on
+# the newer mujoco bindings; the reference is the v3 figure, as published.
+REFERENCE = {
+    "HalfCheetah": (9535.451, "SB3 SAC on HalfCheetah-v3, 1M steps"),
+    "Swimmer": (345.568, "SB3 SAC on Swimmer-v3, 1M steps"),
+    "Pendulum": (-156.995, "SB3 SAC on Pendulum-v1, 20k steps"),
+}
+REFERENCE_SOURCE = "rl-baselines3-zoo's benchmark.md (DLR-RM/rl-baselines3-zoo), the `sac` rows"
+BASELINES = tuple(algo for algo in ALGOS if algo not in ("sap", "random"))
+# The short protocol of the README: seeds and budget per task, the SAP variants on HalfCheetah-v4.
+PROTOCOL: dict[str, dict[str, Any]] = {
+    "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": None, "variants": ()},
+    "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": ()},
+    "HalfCheetah-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": tuple(v for v in VARIANTS if v != "default")},
+}
+LABELS = {
+    "sap": "SAP",
+    "sap-fixed": "Fixed particles",
+    "sap-grad": "Grad",
+    "sap-grad-res": "Grad + Res",
+    "sap-weighted-res": "SAP (weighted + random res.)",
+    "random": "random policy",
+}
+
+
+def label(folder: str) -> str:
+    """:return: the name a table or a legend gives an algorithm folder"""
+    if folder.startswith("sap-n"):
+        return f"SAP N={folder[5:]}"
+    return LABELS.get(folder, folder.upper())
+
+
+@dataclass
+class Run:
+    """
+    One finished run.
+
+    :param path: its folder, ``<log-folder>/<algo>/<env>_<n>``
+    :param record: its ``record.json``
+    :param timesteps: steps of each evaluation
+    :param returns: mean return of each evaluation
+    """
+
+    path: Path
+    record: dict[str, Any]
+    timesteps: np.ndarray
+    returns: np.ndarray
+
+    @property
+    def final(self) -> float:
+        return float(self.returns[-1])
+
+    def progress(self) -> pd.DataFrame | None:
+        """:return: SB3's csv log of the run, or None if it has none"""
+        path = self.path / "progress.csv"
+        return pd.read_csv(path) if path.exists() else None
+
+
+def load_runs(log_folder: Path) -> dict[tuple[str, str], list[Run]]:
+    """:return: every finished run with evaluations, by (algorithm folder, env), sorted by seed"""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
+        record = json.loads(path.read_text())
+        evaluations = path.parent / "evaluations.npz"
+        if record.get("status") != "finished" or not evaluations.exists():
+            continue
+        data = np.load(evaluations)
+        if len(data["timesteps"]) == 0:
+            continue
+        run = Run(path.parent, record, np.asarray(data["timesteps"]), np.asarray(data["results"]).mean(axis=1))
+        groups.setdefault((record["folder"], record["env_id"]), []).append(run)
+    return {key: sorted(runs, key=lambda run: run.record["seed"]) for key, runs in sorted(groups.items())}
+
+
+def curve(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:return: evaluation steps, mean and std over seeds of the return, cut to the shortest run"""
+    length = min(len(run.returns) for run in runs)
+    returns = np.stack([run.returns[:length] for run in runs])
+    return runs[0].timesteps[:length], returns.mean(axis=0), returns.std(axis=0)
+
+
+def diagnostics_curve(runs: list[Run], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """
+    :param runs: SAP runs of one folder and env
+    :param key: a column of progress.csv (``train/particle_mean_distance``, ``train/particle_close_pairs``)
+    :return: steps, mean and std over seeds, each seed interpolated onto the first seed's steps; None if no
+        run logged the key
+    """
+    series = []
+    for run in runs:
+        progress = run.progress()
+        if progress is None or key not in progress:
+            continue
+        rows = progress[["time/total_timesteps", key]].dropna()
+        if len(rows):
+            series.append((rows["time/total_timesteps"].to_numpy(), rows[key].to_numpy()))
+    if not series:
+        return None
+    end = min(steps[-1] for steps, _ in series)
+    grid = series[0][0][series[0][0] <= end]
+    values = np.stack([np.interp(grid, steps, value) for steps, value in series])
+    return grid, values.mean(axis=0), values.std(axis=0)
+
+
+def n_particles(run: Run) -> int:
+    """:return: the run's number of particles (SAP's default when its config does not set it)"""
+    return int(run.record.get("config", {}).get("n_particles", 128))
+
+
+def reference(env_id: str) -> tuple[float, str] | None:
+    """:return: the normalisation reference of a task and what it is, or None if there is none"""
+    return REFERENCE.get(env_id.split("-v")[0])
+
+
+def random_score(groups: dict[tuple[str, str], list[Run]], env_id: str) -> float | None:
+    """:return: the random policy's mean return on a task, measured by the benchmark's ``random`` runs"""
+    runs = groups.get(("random", env_id))
+    return float(np.mean([run.final for run in runs])) if runs else None
+
+
+def normalised_scores(
+    groups: dict[tuple[str, str], list[Run]], folders: list[str], envs: list[str]
+) -> tuple[dict[str, np.ndarray], list[str], list[str]]:
+    """
+    Final returns as normalised scores, in rliable's layout.
+
+    :param groups: :func:`load_runs`
+    :param folders: algorithm folders to aggregate
+    :param envs: tasks to aggregate
+    :return: (runs x tasks) matrix by algorithm label, the tasks used (those with a random score and a
+        reference), and what was left out and why
+    """
+    notes = []
+    tasks = []
+    for env_id in envs:
+        if reference(env_id) is None:
+            notes.append(f"{env_id}: no cited reference score")
+        elif random_score(groups, env_id) is None:
+            notes.append(f"{env_id}: no random-policy record (`python -m benchmarks.run --algos random --envs {env_id}`)")
+        else:
+            tasks.append(env_id)
+    scores = {}
+    for folder in folders:
+        columns = []
+        for env_id in tasks:
+            runs = groups.get((folder, env_id), [])
+            low, high = random_score(groups, env_id), reference(env_id)[0]  # type: ignore[index]
+            columns.append([(run.final - low) / (high - low) for run in runs])  # type: ignore[operator]
+        if not tasks or min(map(len, columns)) == 0:
+            notes.append(f"{label(folder)}: no runs on " + ", ".join(t for t, c in zip(tasks, columns, strict=True) if not c))
+            continue
+        # rliable wants the same number of runs on every task: the first n seeds of each.
+        n_runs = min(map(len, columns))
+        scores[label(folder)] = np.array([column[:n_runs] for column in columns]).T
+    return scores, tasks, notes
+
+
+def missing(groups: dict[tuple[str, str], list[Run]]) -> list[str]:
+    """:return: what the short protocol (``PROTOCOL``) asks for and the records lack, one line per task and seeds"""
+    lacking: dict[tuple[str, tuple[int, ...]], list[str]] = {}
+    for env_id, protocol in PROTOCOL.items():
+        wanted = [*BASELINES, "sap", "random"] + [variant_spec(env_id, v)[0] for v in protocol["variants"]]
+        for folder in dict.fromkeys(wanted):
+            seeds = {run.record["seed"] for run in groups.get((folder, env_id), [])}
+            gap = tuple(seed for seed in protocol["seeds"] if seed not in seeds)
+            if gap:
+                lacking.setdefault((env_id, gap), []).append(label(folder))
+    return [f"- {env_id}, seeds {', '.join(map(str, gap))}: {', '.join(names)}" for (env_id, gap), names in lacking.items()]

@@ -1,0 +1,192 @@
+"""The benchmark machinery on a tiny grid: runner (local pool and Ray), records, rl-zoo3's plots, report, Table I.
+
+Every run writes into pytest's tmp_path, never into the committed records.
+"""
+
+import json
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from benchmarks import params, readme, report, run
+from benchmarks.training import RunSpec
+
+ROOT = Path(__file__).resolve().parents[1]
+ENV = "Pendulum-v1"
+# 2 algorithms x 1 task x 2 seeds, 300 steps, plus the random policy's score (evaluation only).
+TINY = ["--algos", "sap", "sac", "random", "--envs", ENV, "--seeds", "0", "1", "--budget", "300"]
+TINY += ["--eval-freq", "100", "--eval-episodes", "2", "--workers", "2"]
+
+
+def subprocess_env() -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), "MPLBACKEND": "Agg"}
+
+
+@pytest.fixture(scope="module")
+def tiny_grid(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, run.Summary]:
+    folder = tmp_path_factory.mktemp("records")
+    return folder, run.main([*TINY, "-f", str(folder)])
+
+
+def final_returns(folder: Path) -> dict[tuple[str, int], float]:
+    records = [json.loads(path.read_text()) for path in folder.glob("*/*/record.json")]
+    return {(record["folder"], record["seed"]): record["final_return"] for record in records}
+
+
+def test_tiny_grid_through_the_local_pool(tiny_grid):
+    folder, summary = tiny_grid
+    assert len(summary.finished) == 6 and not summary.crashed
+    for algo in ("sap", "sac"):
+        for n in (1, 2):
+            path = folder / algo / f"{ENV}_{n}"
+            evaluations = np.load(path / "evaluations.npz")
+            assert list(evaluations["timesteps"]) == [100, 200, 300]
+            assert evaluations["results"].shape == (3, 2)
+            assert (path / "0.monitor.csv").exists() and (path / "progress.csv").exists()
+            record = json.loads((path / "record.json").read_text())
+            assert record["status"] == "finished" and record["n_timesteps"] == 300
+            # The budget rule, the same for both: warm-up capped at a tenth of the budget, and recorded.
+            assert record["budget_rule"]["learning_starts"][1] == 30 == record["config"]["learning_starts"]
+            assert record["steps_per_second"] > 0 and record["parameters"]["total"] > 0
+            assert {"torch", "stable_baselines3", "rl_zoo3"} <= set(record["versions"]) and record["machine"]
+            assert record["final_return"] == pytest.approx(evaluations["results"][-1].mean())
+    assert sorted(record["seed"] for record in map(json.loads, map(Path.read_text, folder.glob("sap/*/record.json")))) == [
+        0,
+        1,
+    ]
+    assert not list(folder.rglob("*.zip")), "the records must hold no model files"
+    # SAP's particle diagnostics reach progress.csv, for Fig. 1.
+    header = (folder / "sap" / f"{ENV}_1" / "progress.csv").read_text().splitlines()[0]
+    assert "train/particle_mean_distance" in header and "train/particle_close_pairs" in header
+
+
+def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch):
+    folder, _ = tiny_grid
+    before = sorted(folder.rglob("*"))
+
+    def no_runs(*args, **kwargs):
+        raise AssertionError("a finished run was started again")
+
+    monkeypatch.setattr(run, "local_pool", no_runs)
+    summary = run.main([*TINY, "-f", str(folder)])
+    assert len(summary.skipped) == 6 and not summary.finished
+    assert sorted(folder.rglob("*")) == before
+    # Other settings in the same folder are not mixed in: they are reported as conflicts.
+    summary = run.main([*TINY[:-4], "--eval-episodes", "3", "--workers", "2", "-f", str(folder)])
+    assert len(summary.conflicts) == 6 and not summary.finished
+
+
+def test_a_crash_is_reported_and_the_grid_goes_on(tmp_path):
+    good = RunSpec("sac", ENV, seed=0, budget=200, eval_freq=100, eval_episodes=1)
+    bad = RunSpec("sap", ENV, seed=0, budget=200, eval_freq=100, eval_episodes=1, hyperparams={"n_particles": 0})
+    summary = run.run_grid([bad, good], tmp_path, workers=2)
+    assert [spec.algo for spec in summary.finished] == ["sac"]
+    (name, error), *_ = summary.crashed.items()
+    assert name == f"sap {ENV} seed 0" and "n_particles" in error
+    saved = json.loads((tmp_path / "crashed" / f"sap_{ENV}_seed0.json").read_text())
+    assert "n_particles" in saved["error"] and saved["spec"]["hyperparams"] == {"n_particles": 0}
+    assert (tmp_path / "sac" / f"{ENV}_1" / "evaluations.npz").exists() and not (tmp_path / "sap").exists()
+
+
+@pytest.mark.slow
+def test_tiny_grid_through_ray_matches_the_local_pool(tiny_grid, tmp_path):
+    pytest.importorskip("ray")
+    folder, _ = tiny_grid
+    summary = run.main([*TINY, "--ray-address", "local", "-f", str(tmp_path)])
+    assert len(summary.finished) == 6 and not summary.crashed
+    # Same seeds, same records: the executor changes nothing in a run.
+    assert final_returns(tmp_path) == final_returns(folder)
+
+
+@pytest.mark.slow
+def test_rl_zoo3_plots_read_the_records(tiny_grid, tmp_path):
+    folder, _ = tiny_grid
+    output = tmp_path / "results"
+    command = [sys.executable, "-m", "rl_zoo3.plots.all_plots", "-a", "sap", "sac", "-e", "Pendulum", "-f", str(folder)]
+    done = subprocess.run([*command, "--no-display", "-o", str(output)], env=subprocess_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    with open(f"{output}.pkl", "rb") as file:
+        results = pickle.load(file)
+    for algo in ("SAP", "SAC"):
+        assert results["Pendulum"][f"{algo}-{folder}"]["last_evals"].shape == (2,)  # both seeds
+    command = [
+        sys.executable,
+        "-m",
+        "rl_zoo3.plots.plot_from_file",
+        "-i",
+        f"{output}.pkl",
+        "--rliable",
+        "-o",
+        str(tmp_path / "fig"),
+    ]
+    done = subprocess.run(command, env=subprocess_env(), capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+
+
+def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
+    folder, _ = tiny_grid
+    text = report.main(["-f", str(folder), "--out", str(tmp_path), "--reps", "200"]).read_text()
+    finals = final_returns(folder)
+    sap = [finals[("sap", seed)] for seed in (0, 1)]
+    assert f"| {ENV} | SAP | {np.mean(sap):.1f} ± {np.std(sap):.1f} | 2 |" in text
+    assert f"| {ENV} | SAC |" in text and f"| {ENV} | random policy |" in text
+    assert "| SAP | " in text.split("<!-- aggregate -->")[1]  # the rliable table
+    assert "learning_starts 1,000 -> 30" in text and "Budget: 300 steps; seeds [0, 1]" in text
+    for name in (f"fig1_{ENV}", f"curves_{ENV}", "aggregate", "performance_profile"):
+        assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 0
+    # What the records lack is listed, not a crash.
+    assert "Missing: no records of the ablation variants on HalfCheetah-v4" in text
+    assert "- HalfCheetah-v4, seeds 0, 10, 20:" in text
+
+
+def test_report_without_records(tmp_path):
+    text = report.main(["-f", str(tmp_path / "none"), "--out", str(tmp_path)]).read_text()
+    assert "Missing: no finished runs" in text and "Missing from the short protocol" in text
+
+
+def test_variants_map_to_folders():
+    assert run.variant_spec("HalfCheetah-v4", "fixed") == ("sap-fixed", {"particle_update": "none", "resampling": "none"})
+    assert run.variant_spec("HalfCheetah-v4", "grad+res") == (
+        "sap-grad-res",
+        {"particle_update": "naive", "resampling": "random"},
+    )
+    # A variant equal to sap.yml's entry is the plain sap run, made once.
+    assert run.variant_spec("HalfCheetah-v4", "n128") == ("sap", {})
+    assert run.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
+    # Swimmer's entry resamples by DPP, so the paper's SAP variant (random resampling) is a run of its own.
+    assert run.variant_spec("Swimmer-v4", "sap")[0] == "sap-weighted-res"
+    specs = run.build_grid(
+        run.parser().parse_args(
+            ["--algos", "sap", "--envs", "HalfCheetah-v4", "--seeds", "0", "--variants", "sap", "n128", "n16"]
+        )
+    )
+    assert [spec.folder for spec in specs] == ["sap", "sap-n16"]
+
+
+def test_params_table_counts_the_models(tmp_path):
+    counts = params.main(["--out", str(tmp_path / "params.md")])
+    _, models, section = params.build()
+    sap = models["SAP"]
+    assert counts["SAP"]["pi"] == sap.particles.means.numel() + sap.particles.stds.numel() == 128 * 6 * 2
+    assert counts["SAP"]["Q"] == sum(p.numel() for p in sap.critic.parameters()) == 220_501
+    for name in ("DDPG", "TD3", "SAC"):
+        model = models[name]
+        assert counts[name]["pi"] == sum(p.numel() for p in model.actor.parameters())
+        assert counts[name]["Q"] == sum(p.numel() for p in model.critic.parameters())
+        assert counts[name]["V"] == 0
+    assert counts["TD3"]["Q"] == 2 * counts["DDPG"]["Q"]
+    assert counts["SAC"]["total"] == params.PAPER["SAC"][3] - params.PAPER["SAC"][2]  # the paper's, less its V
+    # The committed table is the one the models give.
+    committed = (ROOT / "benchmarks" / "results" / "params.md").read_text()
+    assert "\n".join(section) in committed
+
+
+def test_readme_copies_the_results_sections():
+    assert readme.render((ROOT / "README.md").read_text()) == (ROOT / "README.md").read_text(), (
+        "README.md is behind benchmarks/results: run python -m benchmarks.readme"
+    )
