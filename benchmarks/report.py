@@ -109,7 +109,8 @@ def plot_curves(ax: plt.Axes, groups: Groups, folders: list[str], env_id: str) -
     ax.set_xlabel("environment steps")
     ax.set_ylabel("evaluation return")
     ax.set_title(env_id)
-    ax.legend(fontsize=7, title="algorithm (seeds)", title_fontsize=7)
+    if used:
+        ax.legend(fontsize=7, title="algorithm (seeds)", title_fontsize=7)
     return used
 
 
@@ -145,7 +146,8 @@ def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
     axes[1].set_ylabel("close pairs (% of pairs, distance < d_min)")
     for ax in axes:
         ax.set_xlabel("environment steps")
-        ax.legend(fontsize=7)
+        if ax.get_lines():
+            ax.legend(fontsize=7)
     fig.suptitle(f"Particle diversity over training: {env_id}")
     if used:
         save_figure(fig, path, used)
@@ -242,6 +244,24 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
     return lines
 
 
+def shown(path: Path) -> str:
+    """:return: ``path`` from the repository root when it lies inside, so that committed reports hold no local paths"""
+    root = Path(__file__).resolve().parents[1]
+    return str(path.resolve().relative_to(root)) if path.resolve().is_relative_to(root) else str(path)
+
+
+def readme_figures(out: Path, runs: list[Run]) -> list[str]:
+    """:return: Fig. 3c/d for the README, with image paths from the repository root"""
+    found = [f"{name}_{env}" for env, name in FIG3CD.items() if (out / "figures" / f"{name}_{env}.png").exists()]
+    body = [f"![{name}]({shown(out)}/figures/{name}.png)" for name in found]
+    body = (
+        [*body, "", describe(runs)]
+        if found
+        else ["Fig. 3c/d: missing (no records of SAP or a baseline on Swimmer-v4 or HalfCheetah-v4)."]
+    )
+    return ["## Fig. 3c/d for the README (paths from the repository root)", "", *marked("fig3cd", body)]
+
+
 def report(log_folder: Path, out: Path, reps: int = 10_000) -> Path:
     """
     :param log_folder: the runs' records (rl-zoo3's ``-f`` folder)
@@ -257,7 +277,7 @@ def report(log_folder: Path, out: Path, reps: int = 10_000) -> Path:
     lines = [
         "# Benchmark: SAP against SB3's and sb3-contrib's algorithms, with rl-zoo3's settings",
         "",
-        f"Command: `{command_line()}` (from the records in `{log_folder}`)  ",
+        f"Command: `{command_line()}` (from the records in `{shown(log_folder)}`)  ",
         f"Report made on: {machine_description()}",
         "",
         "Final return: the mean over evaluation episodes of each run's last evaluation (rl-zoo3's EvalCallback, "
@@ -268,13 +288,19 @@ def report(log_folder: Path, out: Path, reps: int = 10_000) -> Path:
         "",
     ]
     if not all_runs:
-        lines += [f"Missing: no finished runs in `{log_folder}`. Run `python -m benchmarks.run` first.", ""]
+        empty = [f"Missing: no finished runs in `{shown(log_folder)}`. Run `python -m benchmarks.run` first."]
+        lines += ["## Main table", "", *marked("main-table", empty), "", "## Aggregate (rliable)", ""]
+        lines += [*marked("aggregate", empty), "", *readme_figures(out, []), ""]
     else:
         lines += ["## Main table", "", *marked("main-table", [describe(all_runs), "", *table(groups, main_folders, envs)]), ""]
         if variants:
             lines += ["## SAP variants", "", *table(groups, ["sap", *variants], envs), ""]
         lines += ["## Aggregate (rliable)", "", *marked("aggregate", aggregate(groups, envs, out, reps)), ""]
         lines += ["## Figures", "", *figures(groups, envs, out)]
+        lines += [
+            *readme_figures(out, [run for env in FIG3CD for f in ["sap", *BASELINES] for run in groups.get((f, env), [])]),
+            "",
+        ]
     gaps = missing(groups)
     lines += ["## Missing from the short protocol", "", *(gaps or ["Nothing: every run of the protocol has a record."])]
     path = out / "benchmark.md"

@@ -12,25 +12,36 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from filelock import FileLock
 
 from benchmarks import params, readme, report, run
 from benchmarks.training import RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "Pendulum-v1"
-# 2 algorithms x 1 task x 2 seeds, 300 steps, plus the random policy's score (evaluation only).
-TINY = ["--algos", "sap", "sac", "random", "--envs", ENV, "--seeds", "0", "1", "--budget", "300"]
+# 2 algorithms x 1 task x 2 seeds, 200 steps, plus the random policy's score (evaluation only).
+TINY = ["--algos", "sap", "sac", "random", "--envs", ENV, "--seeds", "0", "1", "--budget", "200"]
 TINY += ["--eval-freq", "100", "--eval-episodes", "2", "--workers", "2"]
+# A run made to crash by a bad hyperparameter, in the same grid.
+BAD = RunSpec("sap", ENV, seed=5, budget=200, eval_freq=100, eval_episodes=2, hyperparams={"n_particles": 0})
 
 
 def subprocess_env() -> dict[str, str]:
     return {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]), "MPLBACKEND": "Agg"}
 
 
-@pytest.fixture(scope="module")
-def tiny_grid(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, run.Summary]:
-    folder = tmp_path_factory.mktemp("records")
-    return folder, run.main([*TINY, "-f", str(folder)])
+@pytest.fixture(scope="session")
+def tiny_grid(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> tuple[Path, dict]:
+    """The tiny grid, run once per session: the first pytest-xdist worker runs it, the other reads it."""
+    root = tmp_path_factory.mktemp("shared") if worker_id == "master" else tmp_path_factory.getbasetemp().parent
+    folder, outcome = root / "tiny_grid", root / "tiny_grid.json"
+    with FileLock(str(root / "tiny_grid.lock")):
+        if not outcome.exists():
+            specs = [*run.build_grid(run.parser().parse_args(TINY)), BAD]
+            summary = run.run_grid(specs, folder, workers=2, command="pytest")
+            finished = [(spec.folder, spec.seed) for spec in summary.finished]
+            outcome.write_text(json.dumps({"finished": finished, "crashed": summary.crashed}))
+    return folder, json.loads(outcome.read_text())
 
 
 def final_returns(folder: Path) -> dict[tuple[str, int], float]:
@@ -39,19 +50,19 @@ def final_returns(folder: Path) -> dict[tuple[str, int], float]:
 
 
 def test_tiny_grid_through_the_local_pool(tiny_grid):
-    folder, summary = tiny_grid
-    assert len(summary.finished) == 6 and not summary.crashed
+    folder, outcome = tiny_grid
+    assert sorted(map(tuple, outcome["finished"])) == [(a, s) for a in ("random", "sac", "sap") for s in (0, 1)]
     for algo in ("sap", "sac"):
         for n in (1, 2):
             path = folder / algo / f"{ENV}_{n}"
             evaluations = np.load(path / "evaluations.npz")
-            assert list(evaluations["timesteps"]) == [100, 200, 300]
-            assert evaluations["results"].shape == (3, 2)
+            assert list(evaluations["timesteps"]) == [100, 200]
+            assert evaluations["results"].shape == (2, 2)
             assert (path / "0.monitor.csv").exists() and (path / "progress.csv").exists()
             record = json.loads((path / "record.json").read_text())
-            assert record["status"] == "finished" and record["n_timesteps"] == 300
+            assert record["status"] == "finished" and record["n_timesteps"] == 200
             # The budget rule, the same for both: warm-up capped at a tenth of the budget, and recorded.
-            assert record["budget_rule"]["learning_starts"][1] == 30 == record["config"]["learning_starts"]
+            assert record["budget_rule"]["learning_starts"][1] == 20 == record["config"]["learning_starts"]
             assert record["steps_per_second"] > 0 and record["parameters"]["total"] > 0
             assert {"torch", "stable_baselines3", "rl_zoo3"} <= set(record["versions"]) and record["machine"]
             assert record["final_return"] == pytest.approx(evaluations["results"][-1].mean())
@@ -81,16 +92,13 @@ def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch):
     assert len(summary.conflicts) == 6 and not summary.finished
 
 
-def test_a_crash_is_reported_and_the_grid_goes_on(tmp_path):
-    good = RunSpec("sac", ENV, seed=0, budget=200, eval_freq=100, eval_episodes=1)
-    bad = RunSpec("sap", ENV, seed=0, budget=200, eval_freq=100, eval_episodes=1, hyperparams={"n_particles": 0})
-    summary = run.run_grid([bad, good], tmp_path, workers=2)
-    assert [spec.algo for spec in summary.finished] == ["sac"]
-    (name, error), *_ = summary.crashed.items()
-    assert name == f"sap {ENV} seed 0" and "n_particles" in error
-    saved = json.loads((tmp_path / "crashed" / f"sap_{ENV}_seed0.json").read_text())
+def test_a_crash_is_reported_and_the_grid_goes_on(tiny_grid):
+    folder, outcome = tiny_grid
+    # The bad run crashed with its error; the six others of the same grid finished (see above).
+    assert list(outcome["crashed"]) == [f"sap {ENV} seed 5"] and "n_particles" in outcome["crashed"][f"sap {ENV} seed 5"]
+    saved = json.loads((folder / "crashed" / f"sap_{ENV}_seed5.json").read_text())
     assert "n_particles" in saved["error"] and saved["spec"]["hyperparams"] == {"n_particles": 0}
-    assert (tmp_path / "sac" / f"{ENV}_1" / "evaluations.npz").exists() and not (tmp_path / "sap").exists()
+    assert 5 not in {json.loads(path.read_text())["seed"] for path in folder.glob("sap/*/record.json")}
 
 
 @pytest.mark.slow
@@ -136,7 +144,7 @@ def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
     assert f"| {ENV} | SAP | {np.mean(sap):.1f} ± {np.std(sap):.1f} | 2 |" in text
     assert f"| {ENV} | SAC |" in text and f"| {ENV} | random policy |" in text
     assert "| SAP | " in text.split("<!-- aggregate -->")[1]  # the rliable table
-    assert "learning_starts 1,000 -> 30" in text and "Budget: 300 steps; seeds [0, 1]" in text
+    assert "learning_starts 1,000 -> 20" in text and "Budget: 200 steps; seeds [0, 1]" in text
     for name in (f"fig1_{ENV}", f"curves_{ENV}", "aggregate", "performance_profile"):
         assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 0
     # What the records lack is listed, not a crash.
