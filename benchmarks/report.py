@@ -7,6 +7,7 @@ report lists instead of a figure.
 """
 
 import argparse
+import warnings
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -179,7 +180,10 @@ def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str
     def iqm_and_mean(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
 
-    points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps, random_state=np.random.RandomState(0))
+    with warnings.catch_warnings():
+        # arch deprecates the RandomState that rliable hands it; the seed keeps the committed intervals reproducible.
+        warnings.simplefilter("ignore", FutureWarning)
+        points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps, random_state=np.random.RandomState(0))
     lines += [
         f"Tasks: {', '.join(tasks)}; {reps:,} stratified bootstrap samples.",
         "",
