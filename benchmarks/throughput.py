@@ -37,6 +37,7 @@ from benchmarks.common import RESULTS, provenance, write_results, zoo_hyperparam
 from sb3_sap import SAP
 from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 from sb3_sap.hyperparams import load_hyperparams
+from sb3_sap.sap.precision import resolve_precision
 
 ENV_ID = "HalfCheetah-v4"
 HEADINGS = {
@@ -47,17 +48,18 @@ HEADINGS = {
 
 
 def sap_variants() -> dict[str, dict[str, Any]]:
+    """sap.yml's HalfCheetah-v4 entry as it is (the defaults, target_precision "auto"), and with each option forced."""
     base = load_hyperparams(ENV_ID)
     base.pop("n_timesteps")
+    resolved, _ = resolve_precision("auto", th.device("cpu"))
     return {
-        "SAP N=16": {**base, "n_particles": 16},
-        "SAP N=64": {**base, "n_particles": 64},
-        "SAP N=128": {**base, "n_particles": 128},
-        "SAP N=128 bf16": {**base, "n_particles": 128, "target_precision": "bfloat16"},
-        "SAP N=128 K=32": {**base, "n_particles": 128, "target_subset": 32},
-        "SAP N=128 compile": {**base, "n_particles": 128, "compile_target": True},
-        "SAP N=128 bf16 compile": {**base, "n_particles": 128, "target_precision": "bfloat16", "compile_target": True},
-        "SAP N=128 bf16 K=32": {**base, "n_particles": 128, "target_precision": "bfloat16", "target_subset": 32},
+        f"SAP N=128 defaults (auto: {resolved})": {**base},
+        "SAP N=128 float32": {**base, "target_precision": "float32"},
+        "SAP N=128 float32 compile": {**base, "target_precision": "float32", "compile_target": True},
+        "SAP N=128 bf16 compile": {**base, "target_precision": "bfloat16", "compile_target": True},
+        "SAP N=128 K=32 (auto)": {**base, "target_subset": 32},
+        "SAP N=64 (auto)": {**base, "n_particles": 64},
+        "SAP N=16 (auto)": {**base, "n_particles": 16},
     }
 
 
@@ -94,11 +96,11 @@ def time_predict(model: BaseAlgorithm, batch: int, calls: int) -> float:
 
 
 OPTIONS = {
-    "exact (default)": {},
+    "exact (float32)": {"target_precision": "float32"},
     "bf16": {"target_precision": "bfloat16"},
     "bf16 + compile": {"target_precision": "bfloat16", "compile_target": True},
-    "compile": {"compile_target": True},
-    "subset K = N/4": {"target_subset": "quarter"},
+    "compile": {"target_precision": "float32", "compile_target": True},
+    "subset K = N/4": {"target_precision": "float32", "target_subset": "quarter"},
 }
 
 
@@ -195,11 +197,16 @@ def profile(args: argparse.Namespace) -> list[str]:
             "so its share per environment step is a hundredth of its time."
         ),
         "",
-        "| phase (ms) | exact | bf16 + compile |",
-        "|---|---|---|",
+        "| phase (ms) | float32 | bf16 (eager, the default here) | bf16 + compile |",
+        "|---|---|---|---|",
     ]
     columns = []
-    for option in ({}, {"target_precision": "bfloat16", "compile_target": True}):
+    options = (
+        {"target_precision": "float32"},
+        {"target_precision": "bfloat16"},
+        {"target_precision": "bfloat16", "compile_target": True},
+    )
+    for option in options:
         model = SAP(env=gym.make(ENV_ID), seed=0, device="cpu", **{**base, **option, "learning_starts": 200})
         model.learn(400)
         data = model.replay_buffer.sample(model.batch_size)
@@ -234,7 +241,7 @@ def profile(args: argparse.Namespace) -> list[str]:
             column[name] = statistics.median(times) * 1e3
         columns.append(column)
     for name in columns[0]:
-        lines.append(f"| {name} | {columns[0][name]:.2f} | {columns[1][name]:.2f} |")
+        lines.append(f"| {name} | " + " | ".join(f"{column[name]:.2f}" for column in columns) + " |")
     return lines
 
 
