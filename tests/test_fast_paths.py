@@ -77,7 +77,7 @@ def test_bf16_copy_is_refreshed_by_every_polyak_update():
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
-    from sb3_sap.sap.evaluation import ParticleQEvaluator
+    from sb3_sap.sap.particle_q import ParticleQEvaluator
 
     model = trained_model(n_critics=n_critics, policy_kwargs=dict(net_arch=[40, 30, 20]))
     evaluator = ParticleQEvaluator(model.critic)
@@ -95,13 +95,13 @@ def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
 def test_bf16_blocks_do_not_change_the_values(monkeypatch, block_bytes):
     """Blocking only reorders memory traffic: one state per block, a few, or all at once give the same Q (up to the
     float32 rounding of the last layer, whose product may sum in another order for another number of rows)."""
-    from sb3_sap.sap import evaluation
+    from sb3_sap.sap import particle_q
 
     model = trained_model(target_precision="bfloat16", n_critics=2)
     features = th.randn(37, 1)
     particles = th.rand(16, 1) * 2 - 1
     expected = model.target_evaluator(features, particles)
-    monkeypatch.setattr(evaluation, "BLOCK_BYTES", block_bytes)
+    monkeypatch.setattr(particle_q, "BLOCK_BYTES", block_bytes)
     th.testing.assert_close(model.target_evaluator(features, particles), expected, rtol=1e-6, atol=1e-7)
 
 

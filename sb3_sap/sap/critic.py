@@ -14,7 +14,7 @@ class ParticleCritic(BaseModel):
     stored as ``W_s phi(s) + b`` plus ``W_a a``, which is the same function. It lets ``q_particles``
     evaluate B states against N shared particles with the state part computed once per state and the
     action part once per particle, instead of pushing B x N concatenated rows through the first layer.
-    ``q_particles`` is the reference; ``evaluation.ParticleQEvaluator`` computes it faster without autograd.
+    ``q_particles`` is the reference; ``particle_q.ParticleQEvaluator`` computes it faster without autograd.
 
     :param observation_space: observation space
     :param action_space: action space

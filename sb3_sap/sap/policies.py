@@ -16,7 +16,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.evaluation import ParticleQEvaluator
+from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
 
 

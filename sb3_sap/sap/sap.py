@@ -16,7 +16,7 @@ from torch.nn import functional as F
 from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
 from sb3_sap.sap.checks import check_action_space, check_hyperparameters, parse_ent_coef, resolve_policy_settings
 from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.evaluation import ParticleQEvaluator
+from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
 from sb3_sap.sap.precision import resolve_precision
@@ -87,7 +87,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         update and acting use their mean
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
-        ``evaluation.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
+        ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
         a bfloat16 copy of the target critic, refreshed after every Polyak update (first and last layers stay
         float32; Q within about 0.1% of the exact value). ``"auto"`` (default) picks bfloat16 where the
         hardware multiplies it fast (a CPU with AMX, a CUDA device with bfloat16) and float32 elsewhere,
