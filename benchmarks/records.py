@@ -162,8 +162,8 @@ def normalised_scores(
         columns = []
         for env_id in tasks:
             runs = groups.get((folder, env_id), [])
-            low, high = random_score(groups, env_id), reference(env_id)[0]  # type: ignore[index]
-            columns.append([(run.final - low) / (high - low) for run in runs])  # type: ignore[operator]
+            low, high = random_score(groups, env_id), reference(env_id)[0]
+            columns.append([(run.final - low) / (high - low) for run in runs])
         if not tasks or min(map(len, columns)) == 0:
             notes.append(f"{label(folder)}: no runs on " + ", ".join(t for t, c in zip(tasks, columns, strict=True) if not c))
             continue

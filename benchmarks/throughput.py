@@ -216,7 +216,8 @@ def profile(args: argparse.Namespace) -> list[str]:
             target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
             loss = sum(((q - target) ** 2).mean() for q in model.critic(data.observations, data.actions))
             model.critic.optimizer.zero_grad()
-            loss.backward()  # type: ignore[union-attr]
+            assert isinstance(loss, th.Tensor)
+            loss.backward()
             model.critic.optimizer.step()
 
         phases = {

@@ -116,6 +116,8 @@ def experiment_manager_class() -> type:
             for callback in self.callbacks:
                 if isinstance(callback, EvalCallback):
                     callback.best_model_save_path = None  # the records keep no model files
+                    # Evaluation time is kept out of steps/s by timing the callback's step: a method patched on
+                    # one instance, which mypy rightly flags.
                     callback._on_step = self._timed(callback._on_step)  # type: ignore[method-assign]
 
         def _timed(self, on_step: Any) -> Any:

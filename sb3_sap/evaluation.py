@@ -5,6 +5,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -79,5 +80,9 @@ def train_and_evaluate(
     model.learn(n_timesteps, progress_bar=progress_bar)
     train_seconds = time.perf_counter() - start
     eval_env = make_vec_env(env_id, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
-    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
-    return EvaluationResult(float(mean_return), float(std_return), int(n_timesteps), train_seconds, model)
+    returns, _ = evaluate_policy(
+        model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True, return_episode_rewards=True
+    )
+    assert isinstance(returns, list), "return_episode_rewards=True gives the episodes' returns"
+    mean_return, std_return = float(np.mean(returns)), float(np.std(returns))
+    return EvaluationResult(mean_return, std_return, int(n_timesteps), train_seconds, model)

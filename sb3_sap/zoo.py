@@ -94,5 +94,6 @@ def register() -> None:
         if given.get("algo") == "sap" and given.get("config") is None:
             self.config = str(HYPERPARAMS_PATH)
 
+    # rl-zoo3 has no plugin mechanism, so its class is patched in place: mypy rightly flags both lines.
     __init__._sb3_sap = True  # type: ignore[attr-defined]
     manager_cls.__init__ = __init__  # type: ignore[method-assign]

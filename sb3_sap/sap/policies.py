@@ -1,6 +1,6 @@
 """The SAP policy: a softmax over the Q-values of a learnable set of action particles."""
 
-from typing import Any
+from typing import Any, cast
 
 import torch as th
 from gymnasium import spaces
@@ -136,7 +136,7 @@ class ActionParticlePolicy(BasePolicy):
         features_extractor = self.make_features_extractor()
         return ParticleCritic(
             self.observation_space,
-            self.action_space,  # type: ignore[arg-type]
+            cast(spaces.Box, self.action_space),  # SAP.__init__ checks that it is a bounded Box
             net_arch=self.net_arch,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,

@@ -298,8 +298,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
         critic_losses, q_means, target_entropies, entropies, ent_coef_losses = [], [], [], [], []
+        assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
         for _ in range(gradient_steps):
-            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)  # type: ignore[union-attr]
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
