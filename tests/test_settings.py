@@ -67,3 +67,12 @@ def test_the_deferred_buffer_mixin_serves_any_off_policy_algorithm(tmp_path):
     loaded.set_env(make_vec_env("Pendulum-v1"))
     loaded.learn(20)
     assert loaded.replay_buffer.size() == 20
+
+
+def test_loading_checks_the_saved_settings_again(tmp_path):
+    model = SAP("MlpPolicy", "Pendulum-v1", n_particles=4, particle_update="none", resampling="none")
+    # As a model saved before the combination was refused would hold it.
+    model.resampling = "random"
+    model.save(tmp_path / "old.zip")
+    with pytest.raises(ValueError, match="particle_update.*resampling|resampling.*particle_update"):
+        SAP.load(tmp_path / "old.zip")

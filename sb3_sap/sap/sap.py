@@ -234,6 +234,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
 
     def _setup_model(self) -> None:
         check_action_space(self.action_space)
+        # Again here for SAP.load, which restores the attributes without __init__'s arguments: a model saved
+        # before a combination was refused must not load as something else.
+        self._check_hyperparameters()
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
         # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
         # train() follows the schedule from there.
@@ -254,6 +257,21 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self._particle_diagnostics: dict[str, th.Tensor] = {}
         self._setup_target_evaluation()
         self._setup_ent_coef()
+
+    def _check_hyperparameters(self) -> None:
+        check_hyperparameters(
+            n_particles=self.n_particles,
+            target_entropy=self.target_entropy,
+            d_min=self.d_min,
+            sigma_max=self.sigma_max,
+            particle_update_interval=self.particle_update_interval,
+            particle_update=self.particle_update,
+            resampling=self.resampling,
+            n_critics=self.n_critics,
+            target_precision=self.target_precision,
+            target_subset=self.target_subset,
+            compile_target=self.compile_target,
+        )
 
     def _setup_ent_coef(self) -> None:
         """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at (section "Beyond the paper")."""
