@@ -4,7 +4,7 @@ The runs come from :mod:`benchmarks.run`, the same grid twice, the second forcin
 
     python -m benchmarks.run --algos sap --envs Hopper-v4 HalfCheetah-v4 --seeds 0 10 20 --budget 20000 \\
         --eval-freq 5000 --eval-episodes 10 -f benchmarks/results/precision/auto
-    python -m benchmarks.run ... -f benchmarks/results/precision/float32 -params target_precision:float32
+    python -m benchmarks.run ... -f benchmarks/results/precision/float32 -params "target_precision:'float32'"
 
 Usage: ``python -m benchmarks.precision [--folder benchmarks/results/precision]``. The bar: the mean of
 "auto" over seeds lies within the float32 runs' seed spread, mean ± one standard deviation.

@@ -400,8 +400,15 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         The mean entropy of the policy that acts, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
         draw of the online particles, over all N of them, on the states ``s`` of a batch: what
         ``ent_coef="auto"`` drives towards ``target_entropy``, as SAC drives the entropy of its acting policy.
-        The soft target's softmax (target critic, target particles, on s') would lag behind it by the target
-        networks' Polyak averaging, and with ``target_subset`` would span only K particles.
+
+        Why this one and not the soft target's softmax (target critic, target particles, on s'), which comes
+        free with the target: the constraint is on how the agent explores, and the target's softmax lags
+        behind the acting one by the Polyak averaging (tau = 0.001: about a thousand steps); with
+        ``target_subset=K`` it spans only K particles, whose entropy cannot reach ``0.5 log N`` when
+        K < sqrt(N), so alpha rose without limit. Measured (``benchmarks/results/ent_coef_rule*.md``, 10k
+        steps): Pendulum-v1 -136 against -134 (seeds 0-2); InvertedDoublePendulum-v4 median 9355 against 9352,
+        mean 7197 against 8910 over seeds 0-5, one run of this rule stuck at 808. No difference beyond the
+        seed spread, so the reasons decide. The price: one more B x N evaluation per gradient step.
 
         :param observations: a batch of observations
         :return: the mean entropy, a scalar
