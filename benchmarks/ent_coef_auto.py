@@ -72,7 +72,7 @@ def rule_comparison(args: argparse.Namespace) -> None:
     ]
     for task in args.tasks:
         table = [*header, *[row(label, [results[(task, rule, s)] for s in args.seeds]) for label, rule in rules.items()]]
-        lines += ["", f"## {task}", "", *marked(f"ent-coef-rule-{task}", table)]
+        lines += ["", f"## {task}", "", *marked(f"{args.out.stem}-{task}", table)]
     write_results(args.out, lines)
 
 
