@@ -198,3 +198,18 @@ def test_readme_copies_the_results_sections():
     assert readme.render((ROOT / "README.md").read_text()) == (ROOT / "README.md").read_text(), (
         "README.md is behind benchmarks/results: run python -m benchmarks.readme"
     )
+
+
+def test_cost_estimate_follows_the_measured_speeds(tmp_path):
+    from benchmarks import cost
+    from benchmarks.common import marked_sections
+
+    cost.main(["--out", str(tmp_path / "cost.md")])
+    committed = marked_sections((ROOT / "benchmarks" / "results" / "cost.md").read_text())["cost"]
+    assert marked_sections((tmp_path / "cost.md").read_text())["cost"] == committed, (
+        "benchmarks/results/cost.md is behind throughput.md: run python -m benchmarks.cost"
+    )
+    # 1M steps at SAC's measured rate, both tasks, five seeds, two cores a run.
+    table = cost.speeds(ROOT / "benchmarks" / "results" / "throughput.md")
+    sac_row = next(line for line in committed.splitlines() if line.startswith("| SAC |"))
+    assert sac_row.endswith(f"| {1e6 / table['SAC'] / 3600 * 2 * 5 * 2:.0f} |")
