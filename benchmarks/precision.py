@@ -19,6 +19,12 @@ from benchmarks.common import RESULTS, marked, provenance, write_results
 from benchmarks.records import Run, load_runs, n_particles
 
 
+def shown(path: Path) -> str:
+    """:return: ``path`` relative to the working directory where it lies under it (the repository root)"""
+    path = path.resolve()
+    return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
+
+
 def summary(runs: list[Run]) -> tuple[list[float], float, float, float]:
     """:return: final return per seed, their mean and std, and the median steps/s"""
     finals = [run.final for run in runs]
@@ -60,7 +66,7 @@ def main(argv: list[str] | None = None) -> None:
         '# target_precision="auto" against "float32"',
         "",
         *provenance(
-            f"Records: {args.folder}/{{auto,float32}} (python -m benchmarks.run, sap.yml's entries, learning_starts "
+            f"Records: {shown(args.folder)}/{{auto,float32}} (python -m benchmarks.run, sap.yml's entries, learning_starts "
             f"capped at a tenth of the budget for both). Budget {steps} steps, seeds {seeds}; final return = mean of "
             "10 deterministic evaluation episodes at the end. Runs two side by side, one torch thread each, so "
             "steps/s are indicative only. On this machine (AMX) auto resolves to bfloat16."
