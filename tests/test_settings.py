@@ -74,5 +74,5 @@ def test_loading_checks_the_saved_settings_again(tmp_path):
     # As a model saved before the combination was refused would hold it.
     model.resampling = "random"
     model.save(tmp_path / "old.zip")
-    with pytest.raises(ValueError, match="particle_update.*resampling|resampling.*particle_update"):
+    with pytest.raises(ValueError, match=r"particle_update.*resampling|resampling.*particle_update"):
         SAP.load(tmp_path / "old.zip")
