@@ -57,7 +57,6 @@ class ParticleQEvaluator:
         self._fused = False
         if precision == "bfloat16":
             self._setup_bfloat16()
-        self._compiled = False
         self._use_eager()
         if compile:
             self._use_compiled()
@@ -78,10 +77,10 @@ class ParticleQEvaluator:
             self._hidden_bf16.append(layers)
 
     def _use_eager(self) -> None:
+        self._compiled = False
         self._first_bf16: Callable[..., th.Tensor] = self._first_layer_blocked
         self._last_fp32: Callable[..., th.Tensor] = self._last_layer_blocked
         self._float32: Callable[..., th.Tensor] = self._float32_workspace
-        self._compiled = False
 
     def _use_compiled(self) -> None:
         if self.precision == "bfloat16":
