@@ -12,6 +12,7 @@ from torch import nn
 from sb3_sap import SAP
 from sb3_sap.sap.particles import (
     DPP_JITTER,
+    ActionParticles,
     crowded_mask,
     dpp_select,
     project_to_box,
@@ -398,3 +399,27 @@ def test_factorised_q_is_the_concatenated_q(n_critics):
     pairs = model.critic(obs, particles[:1].expand(13, 1))
     for k in range(n_critics):
         th.testing.assert_close(pairs[k].squeeze(-1), got[k, :, 0], rtol=1e-5, atol=1e-6)
+
+
+def test_particle_diagnostics_against_a_loop():
+    """Fig. 1's two panels, and where the means sit in the box, from a plain double loop over the particles."""
+    particles = ActionParticles(n_particles=5, action_dim=3, sigma_max=0.1)
+    with th.no_grad():
+        particles.means.copy_(
+            th.tensor([[1.0, 0.2, -0.3], [0.1, -1.0, 0.0], [0.1, -0.95, 0.05], [0.5, 0.5, 0.5], [-0.2, 0.999999, 0.3]])
+        )
+    d_min = 0.2
+    means = particles.means.detach().tolist()
+    distances = [[math.dist(a, b) for b in means] for a in means]
+    pairs = [(i, j) for i in range(5) for j in range(5) if i != j]
+    expected_mean_distance = sum(distances[i][j] for i, j in pairs) / len(pairs)
+    expected_close = sum(1 for i, j in pairs if i < j and distances[i][j] < d_min)
+    expected_on_bound = sum(1 for mean in means if max(abs(x) for x in mean) >= 1.0 - 1e-5) / 5
+    expected_rms = math.sqrt(sum(x * x for mean in means for x in mean) / 15)
+
+    diagnostics = particles.diagnostics(d_min)
+    assert diagnostics["mean_distance"].item() == pytest.approx(expected_mean_distance, rel=1e-5)
+    assert diagnostics["close_pairs"].item() == expected_close == 1
+    assert diagnostics["on_bound"].item() == pytest.approx(expected_on_bound) and expected_on_bound == 0.6
+    assert diagnostics["mean_rms"].item() == pytest.approx(expected_rms, rel=1e-5)
+    assert diagnostics["sigma_mean"].item() == pytest.approx(particles.stds.detach().mean().item())

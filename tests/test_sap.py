@@ -175,6 +175,8 @@ def test_logger_records_the_paper_diagnostics(tmp_path):
         "train/particle_close_pairs",
         "train/n_resampled",
         "train/sigma_mean",
+        "train/particle_on_bound",
+        "train/particle_mean_rms",
     }
     (run_dir,) = list(tmp_path.iterdir())
     events = EventAccumulator(str(run_dir))
@@ -186,6 +188,8 @@ def test_logger_records_the_paper_diagnostics(tmp_path):
         "train/particle_close_pairs": (0, 8 * 7 // 2),
         "train/n_resampled": (0, 8),
         "train/sigma_mean": (0.0, model.sigma_max),
+        "train/particle_on_bound": (0.0, 1.0),
+        "train/particle_mean_rms": (0.0, 1.0),
     }
     for key, (low, high) in bounds.items():
         values = [event.value for event in events.Scalars(key)]

@@ -10,6 +10,8 @@ from sb3_sap.sap.utils import fused_polyak_update
 DPP_BANDWIDTH = 0.1
 DPP_JITTER = 0.01
 DPP_CANDIDATES_PER_PARTICLE = 10
+# A projected mean lies on the surface up to rounding: this much below the bound still counts as on it.
+ON_BOUND_TOLERANCE = 1e-5
 
 
 def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:
@@ -204,11 +206,15 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def diagnostics(self, d_min: float) -> dict[str, th.Tensor]:
         """
-        The two panels of the paper's Fig. 1 and the mean std, as tensors.
+        The two panels of the paper's Fig. 1, the mean std, and where the means sit in the box, as tensors.
 
         :param d_min: the distance under which two means count as a close pair
         :return: ``mean_distance`` (mean Euclidean distance over pairs of distinct particles),
-            ``close_pairs`` (number of unordered pairs closer than ``d_min``) and ``sigma_mean``
+            ``close_pairs`` (number of unordered pairs closer than ``d_min``), ``sigma_mean``,
+            ``on_bound`` (the fraction of means on the box's surface, ``|mu_i|_inf = 1``: Adam's steps have
+            the size of the learning rate even where the gradient of Q is noise, and the projection keeps a
+            mean that walked out on the surface) and ``mean_rms`` (the root mean square of the mean
+            coordinates, what a task's control cost sees)
         """
         distances = th.cdist(self.means, self.means)
         n_pairs = max(self.n_particles * (self.n_particles - 1), 1)
@@ -217,4 +223,6 @@ class ActionParticles(nn.Module):
             "mean_distance": distances.sum() / n_pairs,
             "close_pairs": (distances.lt(d_min) & upper).sum(),
             "sigma_mean": self.stds.mean(),
+            "on_bound": self.means.abs().amax(dim=-1).ge(1.0 - ON_BOUND_TOLERANCE).float().mean(),
+            "mean_rms": self.means.square().mean().sqrt(),
         }

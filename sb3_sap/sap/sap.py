@@ -498,6 +498,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             self.logger.record("train/particle_close_pairs", diagnostics["close_pairs"])
             self.logger.record("train/n_resampled", diagnostics["n_resampled"])
             self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
+            self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
+            self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
 
     def _sample_action(
         self,
