@@ -1,5 +1,6 @@
 """SAP through the SB3 API, in the way SB3's and sb3-contrib's own suites check their algorithms."""
 
+import io
 import math
 
 import gymnasium as gym
@@ -14,6 +15,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
 from sb3_sap import SAP, ActionParticlePolicy, CnnPolicy, MultiInputPolicy
 from sb3_sap.sap.checks import check_action_space
+from sb3_sap.sap.particles import ActionParticles
 
 SMALL = dict(
     n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5
@@ -382,6 +384,38 @@ def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
     assert th.all((frequencies - 0.25).abs() < 4 * math.sqrt(0.25 * 0.75 / n)), frequencies
     # The replay buffer holds the same actions in the policy's scaled space.
     np.testing.assert_allclose(model.replay_buffer.actions[:n, 0], actions.numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("warmup_steps", [None, 300, 100])
+def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(warmup_steps, monkeypatch) -> None:
+    # learning_starts 200: the authors' setting is a warm-up that outlasts it (300), so that training starts during it.
+    model = SAP(
+        "MlpPolicy", LastStepEnv(ep_length=50), n_particles=4, learning_starts=200, warmup_steps=warmup_steps,
+        particle_update_interval=10, policy_kwargs=dict(net_arch=[8]), seed=0,
+    )  # fmt: skip
+    warm_up_at, updates_at, means_during_warm_up = [], [], []
+
+    def sample_one(n_samples: int) -> th.Tensor:
+        warm_up_at.append(model.num_timesteps)
+        means_during_warm_up.append(model.particles.means.detach().clone())
+        return ActionParticles.sample_one(model.particles, n_samples)
+
+    monkeypatch.setattr(model.particles, "sample_one", sample_one)
+    train = model.train
+    monkeypatch.setattr(model, "train", lambda *args, **kwargs: updates_at.append(model.num_timesteps) or train(*args, **kwargs))
+    model.learn(400)
+    expected_warm_up = 200 if warmup_steps is None else warmup_steps
+    # The uniformly picked particle acts for exactly the warm-up; the softmax policy acts after it...
+    assert warm_up_at == list(range(expected_warm_up))
+    # ...and the gradient steps start at learning_starts either way (SB3 trains once a step has passed it).
+    assert updates_at[0] == 201 and len(updates_at) == 200
+    # With the authors' setting the particles move during the warm-up; otherwise nothing learns in it.
+    moved = not th.equal(means_during_warm_up[-1], means_during_warm_up[0])
+    assert moved == (warmup_steps == 300)
+    saved = io.BytesIO()
+    model.save(saved)
+    saved.seek(0)
+    assert SAP.load(saved).warmup_steps == warmup_steps
 
 
 @pytest.mark.parametrize("loaded", [False, True], ids=["new", "loaded-without-env"])

@@ -65,6 +65,7 @@ def _is_whole_number(value: object) -> bool:
 
 
 def check_hyperparameters(
+    warmup_steps: int | None,
     n_particles: int,
     target_entropy: float | str,
     d_min: float,
@@ -85,6 +86,8 @@ def check_hyperparameters(
     ):
         if not _is_whole_number(value) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    if warmup_steps is not None and (not _is_whole_number(warmup_steps) or warmup_steps < 0):
+        raise ValueError(f"warmup_steps must be None or an integer >= 0, got {warmup_steps!r}")
     if not (target_entropy == "auto" or _is_number(target_entropy)):
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
     if not _is_number(d_min) or not d_min >= 0:

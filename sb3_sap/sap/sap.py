@@ -47,8 +47,11 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param learning_rate: learning rate of the Q network (authors' code: 1e-4), a float or a schedule
     :param particle_learning_rate: Adam learning rate of the particle means and stds (authors' code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
-    :param learning_starts: steps of warm-up before learning, in which a uniformly picked particle's
-        Gaussian is sampled, as the authors do (authors' code: 10,000)
+    :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning)
+    :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian
+        instead of its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
+        ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
+        setting is ``learning_starts=batch_size, warmup_steps=10_000``
     :param batch_size: minibatch size (authors' code: 100)
     :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
     :param gamma: discount factor (authors' code: 0.99)
@@ -125,6 +128,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         particle_learning_rate: float | Schedule = 1e-2,
         buffer_size: int = 1_000_000,
         learning_starts: int = 10_000,
+        warmup_steps: int | None = None,
         batch_size: int = 100,
         tau: float = 0.001,
         gamma: float = 0.99,
@@ -167,19 +171,35 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             ent_coef=initial_ent_coef,
             particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
         )
-        check_hyperparameters(
-            n_particles=settings["n_particles"],
-            target_entropy=target_entropy,
-            d_min=d_min,
-            sigma_max=settings["sigma_max"],
-            particle_update_interval=particle_update_interval,
-            particle_update=particle_update,
-            resampling=resampling,
-            n_critics=settings["n_critics"],
-            target_precision=target_precision,
-            target_subset=target_subset,
-            compile_target=compile_target,
+        # Set before SB3's __init__, so that a bad value raises before an environment is built.
+        self.particle_learning_rate = particle_learning_rate
+        self.warmup_steps = warmup_steps
+        self.n_particles = settings["n_particles"]
+        self.ent_coef = ent_coef
+        self.initial_ent_coef = initial_ent_coef
+        self.learn_ent_coef = learn_ent_coef
+        self.target_entropy = target_entropy
+        self.d_min = d_min
+        self.sigma_max = settings["sigma_max"]
+        self.particle_update_interval = particle_update_interval
+        self.particle_update = particle_update
+        self.resampling = resampling
+        self.use_target_particles = use_target_particles
+        self.n_critics = settings["n_critics"]
+        self.target_update_interval = target_update_interval
+        self.target_precision = target_precision
+        # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
+        self.target_precision_: str | None = None
+        self.target_subset = target_subset
+        self.compile_target = compile_target
+        self._check_hyperparameters()
+        # Cast only once checked: 2.5 particles must raise, not become 2.
+        self.n_particles, self.particle_update_interval, self.n_critics = (
+            int(self.n_particles),
+            int(self.particle_update_interval),
+            int(self.n_critics),
         )
+        self.d_min, self.sigma_max = float(self.d_min), float(self.sigma_max)
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -210,25 +230,6 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             # Checked by check_action_space, with a message that says what is wrong.
             supported_action_spaces=None,
         )
-        self.particle_learning_rate = particle_learning_rate
-        self.n_particles = int(settings["n_particles"])
-        self.ent_coef = ent_coef
-        self.initial_ent_coef = initial_ent_coef
-        self.learn_ent_coef = learn_ent_coef
-        self.target_entropy = target_entropy
-        self.d_min = float(d_min)
-        self.sigma_max = float(settings["sigma_max"])
-        self.particle_update_interval = int(particle_update_interval)
-        self.particle_update = particle_update
-        self.resampling = resampling
-        self.use_target_particles = use_target_particles
-        self.n_critics = int(settings["n_critics"])
-        self.target_update_interval = target_update_interval
-        self.target_precision = target_precision
-        # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
-        self.target_precision_: str | None = None
-        self.target_subset = target_subset
-        self.compile_target = compile_target
         if _init_setup_model:
             self._setup_model()
 
@@ -260,6 +261,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
 
     def _check_hyperparameters(self) -> None:
         check_hyperparameters(
+            warmup_steps=self.warmup_steps,
             n_particles=self.n_particles,
             target_entropy=self.target_entropy,
             d_min=self.d_min,
@@ -507,8 +509,10 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         action_noise: ActionNoise | None = None,
         n_envs: int = 1,
     ) -> tuple[np.ndarray, np.ndarray]:
-        if self.num_timesteps >= learning_starts:
-            return super()._sample_action(learning_starts, action_noise, n_envs)
+        warmup_steps = learning_starts if self.warmup_steps is None else self.warmup_steps
+        if self.num_timesteps >= warmup_steps:
+            # The softmax policy acts from here on, also before learning_starts when the warm-up is shorter.
+            return super()._sample_action(0, action_noise, n_envs)
         # Warm-up as in the authors' code: a uniformly picked particle's Gaussian, not a uniform action.
         scaled_action = self.particles.sample_one(n_envs).cpu().numpy()
         if action_noise is not None:
