@@ -108,6 +108,11 @@ def experiment_manager_class() -> type:
                     if capped != learning_starts:
                         hyperparams["learning_starts"] = capped
                         self.budget_rule["learning_starts"] = [learning_starts, capped]
+                    # SAP's exploration warm-up is a warm-up too, under the same rule.
+                    warmup_steps = hyperparams.get("warmup_steps")
+                    if warmup_steps is not None and warmup_steps > self.budget // LEARNING_STARTS_FRACTION:
+                        hyperparams["warmup_steps"] = self.budget // LEARNING_STARTS_FRACTION
+                        self.budget_rule["warmup_steps"] = [int(warmup_steps), hyperparams["warmup_steps"]]
             # rl-zoo3 saves this sorted copy as config.yml: it must show the values the run used.
             return hyperparams, OrderedDict(sorted(hyperparams.items()))
 

@@ -213,3 +213,23 @@ def test_cost_estimate_follows_the_measured_speeds(tmp_path):
     table = cost.speeds(ROOT / "benchmarks" / "results" / "throughput.md")
     sac_row = next(line for line in committed.splitlines() if line.startswith("| SAC |"))
     assert sac_row.endswith(f"| {1e6 / table['SAC'] / 3600 * 2 * 5 * 2:.0f} |")
+
+
+def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
+    import argparse
+
+    import rl_zoo3.import_envs  # noqa: F401
+
+    from benchmarks.training import RunSpec, experiment_manager_class
+    from sb3_sap.zoo import register
+
+    register()
+    spec = RunSpec("sap", "Pendulum-v1", 0, budget=1000, eval_freq=100, eval_episodes=1)
+    overrides = {"n_timesteps": 10_000, "learning_starts": 100, "warmup_steps": 5000}
+    manager = experiment_manager_class()(
+        argparse.Namespace(**spec.settings()), "sap", "Pendulum-v1", str(tmp_path), hyperparams=overrides, budget=1000
+    )
+    hyperparams, _ = manager.read_hyperparameters()
+    # learning_starts already lies below a tenth of the budget; the warm-up is capped to it.
+    assert hyperparams["learning_starts"] == 100 and hyperparams["warmup_steps"] == 100
+    assert manager.budget_rule["warmup_steps"] == [5000, 100] and "learning_starts" not in manager.budget_rule
