@@ -402,7 +402,12 @@ def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(wa
 
     monkeypatch.setattr(model.particles, "sample_one", sample_one)
     train = model.train
-    monkeypatch.setattr(model, "train", lambda *args, **kwargs: updates_at.append(model.num_timesteps) or train(*args, **kwargs))
+
+    def counted_train(*args, **kwargs) -> None:
+        updates_at.append(model.num_timesteps)
+        train(*args, **kwargs)
+
+    monkeypatch.setattr(model, "train", counted_train)
     model.learn(400)
     expected_warm_up = 200 if warmup_steps is None else warmup_steps
     # The uniformly picked particle acts for exactly the warm-up; the softmax policy acts after it...
