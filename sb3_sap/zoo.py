@@ -24,8 +24,8 @@ NET_ARCH = {
 def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
     Optuna sampler for SAP: the entropy coefficient, the particle set (``n_particles``, ``d_min``,
-    ``sigma_max``, ``particle_update_interval``), both learning rates, ``batch_size``, ``tau``, ``gamma``
-    and the Q network size. The ranges bracket the paper's and the authors' values.
+    ``sigma_max``, ``particle_update_interval``), both learning rates, ``batch_size``, ``tau``, ``gamma``,
+    the Q network size and the number of critics. The ranges bracket the paper's and the authors' values.
 
     :param trial: the optuna trial
     :param n_actions: action dimension (unused, part of rl-zoo3's sampler signature)
@@ -49,6 +49,8 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
         "sigma_max": trial.suggest_float("sigma_max", 0.01, 0.5, log=True),
         "particle_update_interval": trial.suggest_categorical("particle_update_interval", [1, 5, 10, 50, 100, 200]),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
+        # 2: SAC's and TD3's pair, whose minimum the soft target takes.
+        "n_critics": trial.suggest_categorical("n_critics", [1, 2]),
     }
     trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
     trial.set_user_attr("batch_size", 2 ** sampled["batch_size_pow"])

@@ -126,6 +126,7 @@ def test_sampler_ranges_hold_the_defaults():
         "one_minus_gamma": 1 - defaults["gamma"],
         "n_particles_pow": math.log2(defaults["n_particles"]),
         "particle_update_interval": defaults["particle_update_interval"],
+        "n_critics": defaults["n_critics"],
     }
     for name, value in expected.items():
         distribution = trial.distributions[name]

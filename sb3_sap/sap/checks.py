@@ -10,7 +10,13 @@ from sb3_sap.sap.precision import TARGET_PRECISIONS
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
 # What the policy is built with, and the value each takes when neither route gives it.
-POLICY_SETTING_DEFAULTS: dict[str, Any] = {"n_particles": 128, "sigma_max": 0.1, "n_critics": 1}
+POLICY_SETTING_DEFAULTS: dict[str, Any] = {
+    "n_particles": 128,
+    "sigma_max": 0.1,
+    "n_critics": 1,
+    "refine_steps": 0,
+    "refine_step_size": 0.1,
+}
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -74,6 +80,8 @@ def check_hyperparameters(
     particle_update: str,
     resampling: str,
     n_critics: int,
+    refine_steps: int,
+    refine_step_size: float,
     target_precision: str,
     target_subset: int | None,
     compile_target: bool,
@@ -88,6 +96,10 @@ def check_hyperparameters(
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
     if warmup_steps is not None and (not _is_whole_number(warmup_steps) or warmup_steps < 0):
         raise ValueError(f"warmup_steps must be None or an integer >= 0, got {warmup_steps!r}")
+    if not _is_whole_number(refine_steps) or refine_steps < 0:
+        raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
+    if not _is_number(refine_step_size) or not refine_step_size > 0:
+        raise ValueError(f"refine_step_size must be > 0, got {refine_step_size!r}")
     if not (target_entropy == "auto" or _is_number(target_entropy)):
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
     if not _is_number(d_min) or not d_min >= 0:

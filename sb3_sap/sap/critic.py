@@ -71,10 +71,19 @@ class ParticleCritic(BaseModel):
         :param actions: one action per observation, shape ``(B, D)``
         :return: one ``(B, 1)`` tensor of Q-values per critic
         """
-        features = self.extract_features(obs, self.features_extractor)
-        return tuple(
-            head(state_layer(features) + action_layer(actions))
-            for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+        return tuple(self.q_actions(self.extract_features(obs, self.features_extractor), actions).unsqueeze(-1))
+
+    def q_actions(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param features: extracted features, shape ``(B, F)``
+        :param actions: one action per state, shape ``(B, D)``
+        :return: Q-values of shape ``(n_critics, B)``
+        """
+        return th.stack(
+            [
+                head(state_layer(features) + action_layer(actions)).squeeze(-1)
+                for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+            ]
         )
 
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:

@@ -18,6 +18,7 @@ from torch import nn
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
+from sb3_sap.sap.refinement import refine_actions
 
 
 def soft_value(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
@@ -60,6 +61,9 @@ class ActionParticlePolicy(BasePolicy):
     :param sigma_max: upper bound of each particle std, in the scaled action space
     :param ent_coef: the entropy coefficient alpha of the softmax
     :param particle_learning_rate: (initial) learning rate of the particle means and stds
+    :param refine_steps: steps of gradient ascent on Q from the chosen particle's mean when acting
+        (``refinement.refine_actions``; 0: none, the paper's policy)
+    :param refine_step_size: length of the first refinement step, in the scaled action space
     """
 
     critic: ParticleCritic
@@ -84,6 +88,8 @@ class ActionParticlePolicy(BasePolicy):
         sigma_max: float = 0.1,
         ent_coef: float = 0.1,
         particle_learning_rate: float = 1e-2,
+        refine_steps: int = 0,
+        refine_step_size: float = 0.1,
     ) -> None:
         super().__init__(
             observation_space,
@@ -103,6 +109,8 @@ class ActionParticlePolicy(BasePolicy):
         self.sigma_max = sigma_max
         self.ent_coef = ent_coef
         self.particle_learning_rate = particle_learning_rate
+        self.refine_steps = refine_steps
+        self.refine_step_size = refine_step_size
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # PyTorch's single-kernel Adam: the same update, in a fraction of the per-step overhead.
             self.optimizer_kwargs = {"fused": True}
@@ -157,6 +165,8 @@ class ActionParticlePolicy(BasePolicy):
                 ent_coef=self.ent_coef,
                 lr_schedule=self._dummy_schedule,
                 particle_learning_rate=self.particle_learning_rate,
+                refine_steps=self.refine_steps,
+                refine_step_size=self.refine_step_size,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
                 features_extractor_class=self.features_extractor_class,
@@ -182,7 +192,9 @@ class ActionParticlePolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
         Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: sample the particles,
-        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training.
+        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training. With
+        ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action
+        keeps its particle's noise around the refined mean.
         """
         features = self.critic.extract_features(observation, self.critic.features_extractor)
         actions: th.Tensor
@@ -193,7 +205,13 @@ class ActionParticlePolicy(BasePolicy):
             actions, _ = self.particles.sample()
             probs = th.softmax(self.q_evaluator(features, actions).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
-        return actions[index]
+        if self.refine_steps == 0:
+            return actions[index]
+        means = self.particles.means[index]
+        refined = refine_actions(
+            lambda action: self.critic.q_actions(features, action).mean(dim=0), means, self.refine_steps, self.refine_step_size
+        )
+        return (refined + actions[index] - means).clamp(-1.0, 1.0)
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 calls this on every environment step; walking the module tree each time costs more than acting.

@@ -88,6 +88,11 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param n_critics: number of Q networks (default 1, as in the paper; also accepted in ``policy_kwargs``,
         where SAC and TQC take it); with more than one the soft target takes their minimum, while the particle
         update and acting use their mean
+    :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
+        particle's mean make the action per-state (``refinement.refine_actions``). Default 0 (the paper's policy);
+        also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
+    :param refine_step_size: the first refinement step's length in the scaled action space (default 0.1); also
+        accepted in ``policy_kwargs``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
         ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
@@ -149,6 +154,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         resampling: str = "random",
         use_target_particles: bool = True,
         n_critics: int | None = None,
+        refine_steps: int | None = None,
+        refine_step_size: float | None = None,
         target_update_interval: int = 1,
         target_precision: str = "auto",
         target_subset: int | None = None,
@@ -168,6 +175,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             n_particles=n_particles,
             sigma_max=sigma_max,
             n_critics=n_critics,
+            refine_steps=refine_steps,
+            refine_step_size=refine_step_size,
             ent_coef=initial_ent_coef,
             particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
         )
@@ -186,6 +195,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.resampling = resampling
         self.use_target_particles = use_target_particles
         self.n_critics = settings["n_critics"]
+        self.refine_steps = settings["refine_steps"]
+        self.refine_step_size = settings["refine_step_size"]
         self.target_update_interval = target_update_interval
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
@@ -194,12 +205,17 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.compile_target = compile_target
         self._check_hyperparameters()
         # Cast only once checked: 2.5 particles must raise, not become 2.
-        self.n_particles, self.particle_update_interval, self.n_critics = (
+        self.n_particles, self.particle_update_interval, self.n_critics, self.refine_steps = (
             int(self.n_particles),
             int(self.particle_update_interval),
             int(self.n_critics),
+            int(self.refine_steps),
         )
-        self.d_min, self.sigma_max = float(self.d_min), float(self.sigma_max)
+        self.d_min, self.sigma_max, self.refine_step_size = (
+            float(self.d_min),
+            float(self.sigma_max),
+            float(self.refine_step_size),
+        )
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -247,6 +263,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             "sigma_max": self.sigma_max,
             "ent_coef": self.initial_ent_coef,
             "n_critics": self.n_critics,
+            "refine_steps": self.refine_steps,
+            "refine_step_size": self.refine_step_size,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
         super()._setup_model()
@@ -270,6 +288,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             particle_update=self.particle_update,
             resampling=self.resampling,
             n_critics=self.n_critics,
+            refine_steps=self.refine_steps,
+            refine_step_size=self.refine_step_size,
             target_precision=self.target_precision,
             target_subset=self.target_subset,
             compile_target=self.compile_target,

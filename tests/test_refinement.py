@@ -1,0 +1,104 @@
+"""Per-state refinement of the chosen particle (``refine_steps``): the formula against a plain loop, and the policy."""
+
+import numpy as np
+import pytest
+import torch as th
+
+from sb3_sap import SAP
+from sb3_sap.sap.refinement import refine_actions
+
+
+def reference_refinement(q_function, action: list[float], n_steps: int, step_size: float) -> list[float]:
+    """One state at a time, in plain Python floats, with a finite-difference gradient."""
+
+    def q(a: list[float]) -> float:
+        return float(q_function(th.tensor([a], dtype=th.float64))[0])
+
+    def gradient(a: list[float], h: float = 1e-6) -> list[float]:
+        return [(q([*a[:i], a[i] + h, *a[i + 1 :]]) - q([*a[:i], a[i] - h, *a[i + 1 :]])) / (2 * h) for i in range(len(a))]
+
+    step = step_size
+    for _ in range(n_steps):
+        g = gradient(action)
+        norm = sum(x * x for x in g) ** 0.5
+        candidate = [min(1.0, max(-1.0, a + step * x / norm)) for a, x in zip(action, g, strict=True)]
+        if q(candidate) > q(action):
+            action = candidate
+        else:
+            step /= 2
+    return action
+
+
+def bumpy_q(actions: th.Tensor) -> th.Tensor:
+    """A smooth Q with its maximum inside the box, a ridge, and steps that overshoot, so some are refused."""
+    centre = th.tensor([0.3, -0.5, 0.8], dtype=actions.dtype)
+    return -(actions - centre).square().sum(dim=-1) + 0.3 * th.sin(4 * actions[:, 0]) * actions[:, 1]
+
+
+def test_refinement_against_a_plain_loop():
+    starts = th.tensor([[-0.9, 0.9, -0.2], [1.0, 1.0, 1.0], [0.3, -0.5, 0.75], [0.0, 0.0, -1.0]], dtype=th.float64)
+    refined = refine_actions(bumpy_q, starts, n_steps=12, step_size=0.4)
+    for start, result in zip(starts.tolist(), refined.tolist(), strict=True):
+        np.testing.assert_allclose(result, reference_refinement(bumpy_q, start, 12, 0.4), atol=1e-6)
+    # Q never falls, the actions stay in the box, and zero steps change nothing.
+    assert th.all(bumpy_q(refined) >= bumpy_q(starts)) and refined.abs().max() <= 1.0
+    assert th.equal(refine_actions(bumpy_q, starts, n_steps=0, step_size=0.4), starts)
+    # Enough steps find the maximum of a concave Q inside the box.
+    concave = lambda a: -(a - th.tensor([0.3, -0.5, 0.8], dtype=a.dtype)).square().sum(dim=-1)  # noqa: E731
+    np.testing.assert_allclose(refine_actions(concave, starts, n_steps=60, step_size=0.5)[0], [0.3, -0.5, 0.8], atol=1e-3)
+
+
+def small_model(**kwargs) -> SAP:
+    kwargs = {"n_particles": 8, "learning_starts": 0, "policy_kwargs": dict(net_arch=[32, 32]), "seed": 0, **kwargs}
+    return SAP("MlpPolicy", "Pendulum-v1", **kwargs)
+
+
+def test_the_policy_refines_the_chosen_particle():
+    model = small_model(refine_steps=5, refine_step_size=0.2)
+    policy = model.policy
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
+    with th.no_grad():
+        features = policy.critic.extract_features(observations, policy.critic.features_extractor)
+        q_means = policy.particle_q_values(features, policy.particles.means)
+    chosen = policy.particles.means[q_means.argmax(dim=1)]
+    with th.no_grad():
+        deterministic = policy._predict(observations, deterministic=True)
+    expected = refine_actions(lambda a: policy.critic.q_actions(features, a).mean(dim=0), chosen, 5, 0.2)
+    th.testing.assert_close(deterministic, expected)
+    # The action is now per-state: better than the best shared particle, and no longer one of them.
+    q_refined = policy.critic.q_actions(features, deterministic).mean(dim=0)
+    assert th.all(q_refined >= q_means.max(dim=1).values) and th.any(q_refined > q_means.max(dim=1).values)
+    # Stochastic: the sampled particle's noise stays, around the refined mean. The draws are replayed by seed.
+    th.manual_seed(1)
+    stochastic = policy._predict(observations, deterministic=False)
+    th.manual_seed(1)
+    with th.no_grad():
+        actions, _ = policy.particles.sample()
+        probs = th.softmax(policy.particle_q_values(features, actions) / policy.ent_coef_tensor, dim=-1)
+        index = th.multinomial(probs, 1).squeeze(-1)
+    means = policy.particles.means[index]
+    refined = refine_actions(lambda a: policy.critic.q_actions(features, a).mean(dim=0), means, 5, 0.2)
+    th.testing.assert_close(stochastic, (refined + actions[index] - means).clamp(-1.0, 1.0))
+    assert not th.allclose(stochastic, actions[index])
+
+
+def test_refinement_settings_have_one_home():
+    model = small_model(policy_kwargs=dict(net_arch=[32], refine_steps=3))
+    assert model.refine_steps == 3 and model.policy.refine_steps == 3 and model.policy.refine_step_size == 0.1
+    with pytest.raises(ValueError, match=r"refine_steps=2 and policy_kwargs\['refine_steps'\]=3 disagree"):
+        small_model(refine_steps=2, policy_kwargs=dict(net_arch=[32], refine_steps=3))
+    for bad in ({"refine_steps": -1}, {"refine_steps": 1.5}, {"refine_step_size": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            small_model(**bad)
+
+
+def test_a_refining_model_saves_and_loads(tmp_path):
+    model = small_model(refine_steps=4, refine_step_size=0.05)
+    model.learn(64)
+    model.save(tmp_path / "sap.zip")
+    loaded = SAP.load(tmp_path / "sap.zip")
+    assert loaded.policy.refine_steps == 4 and loaded.policy.refine_step_size == 0.05
+    observation = model.observation_space.sample()
+    np.testing.assert_allclose(
+        loaded.predict(observation, deterministic=True)[0], model.predict(observation, deterministic=True)[0]
+    )
