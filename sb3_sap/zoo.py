@@ -37,7 +37,8 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
         "one_minus_gamma": trial.suggest_float("one_minus_gamma", 0.0001, 0.03, log=True),
         "learning_rate": trial.suggest_float("learning_rate", 1e-5, 3e-3, log=True),
         "particle_learning_rate": trial.suggest_float("particle_learning_rate", 1e-4, 1e-1, log=True),
-        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 9),
+        # Up to 256 (SAC's): the soft target evaluates batch x N rows, so 512 x 128 would take hours at a short budget.
+        "batch_size_pow": trial.suggest_int("batch_size_pow", 5, 8),
         "tau": trial.suggest_float("tau", 0.0005, 0.05, log=True),
         "ent_coef": trial.suggest_float("ent_coef", 1e-3, 1.0, log=True),
         "n_particles_pow": trial.suggest_int("n_particles_pow", 3, 7),
