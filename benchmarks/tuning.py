@@ -9,7 +9,8 @@ that a later session adds trials to it (the same command again) instead of start
         -params learning_starts:3000 -f logs --no-optim-plots --seed 1 --device cpu
 
 Usage: ``python -m benchmarks.tuning [--journal ...] [--study-name ...]``. Each trial's value is rl-zoo3's: the
-mean return of its last deterministic evaluation (5 episodes), from one unseeded run.
+mean return of its last deterministic evaluation (5 episodes), from one unseeded run. Its minutes are wall time,
+evaluations included, with another study worker or run on the second core.
 """
 
 import argparse
@@ -48,12 +49,14 @@ def table(study: optuna.Study) -> list[str]:
     lines = [
         "Trials: " + ", ".join(f"{count} {state}" for state, count in counts.items() if count),
         "",
-        "| trial | value | evaluations | parameters (SAP's keyword arguments) |",
-        "|---|---|---|---|",
+        "| trial | value | evaluations | minutes | parameters (SAP's keyword arguments) |",
+        "|---|---|---|---|---|",
     ]
     for trial in finished[:SHOWN]:
         curve = " ".join(f"{value:.0f}" for _, value in sorted(trial.intermediate_values.items()))
-        lines.append(f"| {trial.number} | {trial.value:.0f} | {curve} | {described(trial.params)} |")
+        assert trial.datetime_start is not None and trial.datetime_complete is not None, "a complete trial has both"
+        minutes = (trial.datetime_complete - trial.datetime_start).total_seconds() / 60
+        lines.append(f"| {trial.number} | {trial.value:.0f} | {curve} | {minutes:.0f} | {described(trial.params)} |")
     return lines
 
 
