@@ -233,3 +233,36 @@ def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
     # learning_starts already lies below a tenth of the budget; the warm-up is capped to it.
     assert hyperparams["learning_starts"] == 100 and hyperparams["warmup_steps"] == 100
     assert manager.budget_rule["warmup_steps"] == [5000, 100] and "learning_starts" not in manager.budget_rule
+
+
+def test_diagnosis_table_reads_the_committed_records():
+    from benchmarks import diagnosis
+    from benchmarks.common import RESULTS
+
+    lines = diagnosis.table(RESULTS / "diagnosis")
+    paper = next(line for line in lines if line.startswith("| paper |"))
+    # The paper's entry at 30k steps: its final return and its evaluations, from the record.
+    record = json.loads((RESULTS / "diagnosis/paper/sap/HalfCheetah-v4_1/record.json").read_text())
+    assert f"| {record['final_return']:.0f} |" in paper and "(the entry as it is)" in paper
+
+
+def test_tuning_table_from_a_journal(tmp_path):
+    import optuna
+
+    from benchmarks import tuning
+    from sb3_sap.zoo import sample_sap_params
+
+    journal = tmp_path / "study.log"
+    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(journal)))
+    study = optuna.create_study(study_name="s", storage=storage, direction="maximize")
+    for value in (3.0, 7.0):
+        trial = study.ask()
+        sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
+        trial.report(value - 1, 1)
+        study.tell(trial, value)
+    study.ask()  # one still running
+    lines = tuning.table(tuning.load_study(journal, "s"))
+    assert lines[0] == "Trials: 1 running, 2 complete"
+    rows = [line for line in lines if line.startswith("| ") and not line.startswith("| trial")]
+    # Best first, with its intermediate evaluation and SAP's own keyword arguments.
+    assert rows[0].startswith("| 1 | 7 | 6 |") and "n_particles" in rows[0] and "batch_size" in rows[0]
