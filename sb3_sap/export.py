@@ -29,6 +29,12 @@ class DeterministicParticleActor(nn.Module):
         super().__init__()
         if not isinstance(policy.observation_space, spaces.Box):
             raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
+        if policy.refine_steps > 0:
+            # The graph would silently act differently from predict(): refinement needs grad_a Q at run time.
+            raise ValueError(
+                f"export bakes in argmax_i Q(s, mu_i), but this policy refines it (refine_steps={policy.refine_steps}), "
+                "which needs the gradient of Q at run time; set model.policy.refine_steps = 0 to export the paper's policy"
+            )
         critic = copy.deepcopy(policy.critic).cpu().eval()
         action_space = policy.action_space
         assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"

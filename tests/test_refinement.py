@@ -102,3 +102,13 @@ def test_a_refining_model_saves_and_loads(tmp_path):
     np.testing.assert_allclose(
         loaded.predict(observation, deterministic=True)[0], model.predict(observation, deterministic=True)[0]
     )
+
+
+def test_export_refuses_a_refining_policy():
+    from sb3_sap.export import DeterministicParticleActor
+
+    model = small_model(refine_steps=2)
+    with pytest.raises(ValueError, match="refine_steps=2"):
+        DeterministicParticleActor(model.policy)
+    model.policy.refine_steps = 0
+    DeterministicParticleActor(model.policy)
