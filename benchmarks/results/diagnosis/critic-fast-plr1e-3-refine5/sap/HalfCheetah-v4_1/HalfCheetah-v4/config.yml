@@ -1,0 +1,33 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 100
+  - - d_min
+    - 0.548
+  - - ent_coef
+    - 0.1
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.0003
+  - - learning_starts
+    - 3000
+  - - n_particles
+    - 128
+  - - n_timesteps
+    - 30000
+  - - particle_learning_rate
+    - 0.001
+  - - particle_update_interval
+    - 100
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[400, 300, 300])
+  - - refine_steps
+    - 5
+  - - resampling
+    - random
+  - - sigma_max
+    - 0.1
+  - - tau
+    - 0.005
