@@ -266,3 +266,16 @@ def test_tuning_table_from_a_journal(tmp_path):
     rows = [line for line in lines if line.startswith("| ") and not line.startswith("| trial")]
     # Best first, with its intermediate evaluation and SAP's own keyword arguments.
     assert rows[0].startswith("| 1 | 7 | 6 |") and "n_particles" in rows[0] and "batch_size" in rows[0]
+
+
+def test_goal_table_from_the_tiny_grid(tiny_grid):
+    from benchmarks import goal
+
+    folder, _ = tiny_grid
+    returns = final_returns(folder)
+    lines = goal.table(folder, 200, envs=(ENV,))
+    (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
+    sac, sap = (np.mean([returns[(algo, seed)] for seed in (0, 1)]) for algo in ("sac", "sap"))
+    assert f"| {sac:.0f} | {sap:.0f} | {sap - sac:+.0f} |" in row
+    # A budget no run was made with is reported missing, not compared.
+    assert goal.table(folder, 300, envs=(ENV,))[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."

@@ -1,0 +1,80 @@
+"""Issue 8's goal: SAP's mean deterministic return at a short budget against SB3 SAC's, per task and seed.
+
+Both come from :mod:`benchmarks.run` records made with the same budget and the same ``learning_starts`` rule; SAP
+takes ``hyperparams/sap.yml`` and SAC rl-zoo3's settings::
+
+    python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 Hopper-v4 Swimmer-v4 --seeds 0 10 20 \\
+        --budget 50000 --eval-freq 5000
+
+Usage: ``python -m benchmarks.goal [--folder benchmarks/results/records] [--budget 50000]``. The bar: SAP's mean over
+seeds is at least ``RATIO`` times SAC's. A ratio of two means only says something where SAC's mean is positive; the
+table also gives the difference, and the normalised scores ``(score - random) / (SAC - random)`` where the
+random policy's runs exist.
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.common import RESULTS, provenance, write_results
+from benchmarks.precision import shown
+from benchmarks.records import Run, load_runs, random_score
+
+RATIO = 0.9
+ENVS = ("HalfCheetah-v4", "Hopper-v4", "Swimmer-v4")
+
+
+def at_budget(runs: list[Run], budget: int) -> dict[int, float]:
+    """:return: the final return of each seed's run made with exactly this budget"""
+    return {run.record["seed"]: run.final for run in runs if run.record.get("n_timesteps") == budget}
+
+
+def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, ...] = ENVS) -> list[str]:
+    """:return: the Markdown table, one row per task, and what is missing"""
+    groups = load_runs(folder)
+    lines = [
+        "| task | SAC per seed | SAP per seed | SAC mean | SAP mean | SAP - SAC | SAP / SAC | normalised SAP "
+        f"| at least {RATIO}x |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    missing = []
+    for env_id in envs:
+        sac = at_budget(groups.get(("sac", env_id), []), budget)
+        sap = at_budget(groups.get((sap_folder, env_id), []), budget)
+        if not sac or not sap:
+            missing.append(f"{env_id}: " + ", ".join(name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs))
+            continue
+        sac_mean, sap_mean = float(np.mean(list(sac.values()))), float(np.mean(list(sap.values())))
+        ratio = f"{sap_mean / sac_mean:.2f}" if sac_mean > 0 else "n/a (SAC's mean <= 0)"
+        random = random_score(groups, env_id)
+        normalised = f"{(sap_mean - random) / (sac_mean - random):.2f}" if random is not None and sac_mean != random else "n/a"
+        verdict = "yes" if sac_mean > 0 and sap_mean >= RATIO * sac_mean else "no"
+        per_seed = [", ".join(f"{seed}: {value:.0f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
+        lines.append(
+            f"| {env_id} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.0f} | {sap_mean:.0f} | {sap_mean - sac_mean:+.0f} "
+            f"| {ratio} | {normalised} | {verdict} |"
+        )
+    if missing:
+        lines += ["", f"Missing at {budget} steps: " + "; ".join(missing) + "."]
+    return lines
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--folder", type=Path, default=RESULTS / "records")
+    parser.add_argument("--budget", type=int, default=50_000)
+    parser.add_argument("--sap-folder", default="sap", help="SAP's folder in the records (a variant's, say)")
+    parser.add_argument("--out", type=Path, default=RESULTS / "goal.md")
+    args = parser.parse_args(argv)
+    extra = (
+        f"Records: `{shown(args.folder)}`, runs of {args.budget} steps; final return = the last evaluation's mean over "
+        "its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
+    )
+    lines = [*provenance(extra), "", *table(args.folder, args.budget, args.sap_folder)]
+    write_results(args.out, lines, section=f"{args.sap_folder}-{args.budget}", title="SAP against SB3 SAC at short budgets")
+    print(args.out.read_text())
+
+
+if __name__ == "__main__":
+    main()
