@@ -292,6 +292,10 @@ def test_get_set_parameters_and_set_env():
         (dict(particle_update="adam"), "particle_update"),
         (dict(resampling="uniform"), "resampling"),
         (dict(n_critics=0), "n_critics"),
+        (dict(warmup_steps=-1), "warmup_steps"),
+        (dict(warmup_steps=0.5), "warmup_steps"),
+        (dict(refine_steps="some"), "refine_steps"),
+        (dict(refine_step_size=-0.1), "refine_step_size"),
         # Fixed particles are never re-drawn: the two settings contradict each other.
         (dict(particle_update="none", resampling="random"), "particle_update='none'.*resampling='random'"),
         (dict(particle_update="none", resampling="dpp"), "particle_update='none'.*resampling='dpp'"),
