@@ -44,10 +44,11 @@ Pendulum-v1:
   particle_update_interval: 10      # tuned
   policy_kwargs: "dict(net_arch=[64, 64])"
 
-# HalfCheetah: authors' script (N in {128, 64, 16}, min_d 0.3, alpha in {0.5, 0.1, 0.01}, 3-layer Q,
-# random resampling, seeds 0-40). N = 128 is the paper's Table I; the paper does not say which alpha of
-# the grid won for it, so this takes the grid's middle.
-HalfCheetah-v4: &halfcheetah
+# The authors' HalfCheetah settings (their script: N in {128, 64, 16}, min_d 0.3, alpha in {0.5, 0.1, 0.01},
+# 3-layer Q, random resampling, seeds 0-40); they ran Ant with the same grid. N = 128 is the paper's Table I;
+# the paper does not say which alpha of the grid won for it, so this takes the grid's middle. These are SAP's
+# class defaults too: the paper-faithful configuration, the base of the entries below that were not tuned.
+Ant-v4: &authors_halfcheetah
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
   learning_starts: 10000            # authors, zoo
@@ -64,13 +65,31 @@ HalfCheetah-v4: &halfcheetah
   resampling: 'random'              # authors
   policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper; authors' 3-layer Q
 
-# Ant: the authors ran the HalfCheetah grid.
-Ant-v4:
-  <<: *halfcheetah
+# HalfCheetah: tuned for short budgets by rl-zoo3's optimizer (trial 4 of the study in
+# benchmarks/results/tuning.md, 30k steps, values rounded):
+#   python -m rl_zoo3.train --algo sap --env HalfCheetah-v4 -n 30000 -optimize --n-trials 40 --sampler tpe
+#     --pruner median --n-startup-trials 5 --n-evaluations 3 --eval-episodes 5 --num-threads 1
+#     --storage benchmarks/results/tuning/sap-HalfCheetah-v4-30k.log --study-name sap-HalfCheetah-v4-30k
+#     -params learning_starts:3000 -f logs --no-optim-plots --seed 1 --device cpu
+# Checked at 50k steps against SAC over seeds 0, 10, 20 in benchmarks/results/goal.md. The authors' values
+# are the Ant-v4 entry above.
+HalfCheetah-v4:
+  <<: *authors_halfcheetah
+  batch_size: 256                   # tuned
+  learning_rate: !!float 1.66e-3    # tuned
+  particle_learning_rate: !!float 1.9e-3  # tuned
+  tau: 0.0106                       # tuned
+  gamma: 0.9995                     # tuned
+  n_particles: 8                    # tuned
+  ent_coef: 0.073                   # tuned
+  d_min: 0.95                       # tuned
+  sigma_max: 0.058                  # tuned
+  particle_update_interval: 50      # tuned
+  n_critics: 2                      # tuned
 
 # Hopper: authors' script (N 64, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
 Hopper-v4: &hopper
-  <<: *halfcheetah
+  <<: *authors_halfcheetah
   n_particles: 64                   # authors
   ent_coef: 0.2                     # authors' grid {0.5, 0.2, 0.1}, its middle
   d_min: 0.316                      # authors' min_d 0.1
@@ -85,8 +104,8 @@ Swimmer-v4:
 
 # Walker2d and Humanoid: not run by the authors; the HalfCheetah settings, with zoo's budgets.
 Walker2d-v4:
-  <<: *halfcheetah
+  <<: *authors_halfcheetah
 
 Humanoid-v4:
-  <<: *halfcheetah
+  <<: *authors_halfcheetah
   n_timesteps: !!float 2e6          # zoo
