@@ -1,7 +1,7 @@
 """Size and one-observation latency of SAP's exported policy next to SB3 SAC's exported actor (HalfCheetah-v4).
 
 Usage: ``python -m benchmarks.export [--out benchmarks/results/export.md]``
-Both networks are exported at their HalfCheetah-v4 sizes (SAP: sap.yml, N = 128, a 400-300-300 Q; SAC:
+Both networks are exported at their HalfCheetah-v4 sizes (SAP: its defaults, the paper's N = 128 and 400-300-300 Q; SAC:
 SB3's default 256-256 actor); weights are as initialised, which changes neither size nor speed. Latency
 is the median of 2,000 calls on one observation after 100 warm-up calls, onnxruntime with one thread and
 TorchScript with one thread.
@@ -22,7 +22,6 @@ from torch import nn
 
 from benchmarks.common import RESULTS, marked, provenance, write_results
 from sb3_sap import SAP
-from sb3_sap.evaluation import sap_hyperparams
 from sb3_sap.export import export_onnx, export_torchscript
 
 ENV_ID = "HalfCheetah-v4"
@@ -75,8 +74,8 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=RESULTS / "export.md")
     args = parser.parse_args()
-    params, _ = sap_hyperparams(ENV_ID)
-    sap = SAP(env=gym.make(ENV_ID), device="cpu", seed=0, **params)
+    # SAP's class defaults: the paper's configuration.
+    sap = SAP("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0)
     sac = SAC("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0)
     obs = sap.observation_space.sample()[None].astype(np.float32)
     rows = []

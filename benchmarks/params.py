@@ -16,7 +16,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, marked, provenance, write_results
 from sb3_sap import SAP
-from sb3_sap.evaluation import sap_hyperparams
 
 ENV_ID = "HalfCheetah-v4"
 # Kang, Lee and Oh, IROS 2019, Table I: pi, Q, V, total (None: the paper has no such network).
@@ -58,8 +57,8 @@ def table_models() -> dict[str, tuple[str, BaseAlgorithm]]:
     env = gym.make(ENV_ID)
     # The replay buffer does not change a parameter count; a small one keeps this quick.
     small = {"buffer_size": 1, "learning_starts": 0, "device": "cpu"}
-    sap_params, _ = sap_hyperparams(ENV_ID)
-    sap_params.update(small)
+    # SAP's class defaults are the paper's configuration (N = 128, a 400-300-300 Q, one critic).
+    sap_params = {"policy": "MlpPolicy", **small}
 
     def paper() -> dict[str, Any]:
         # A new dict for each model: DDPG writes n_critics=1 into the policy_kwargs it is given.
@@ -67,7 +66,7 @@ def table_models() -> dict[str, tuple[str, BaseAlgorithm]]:
 
     sap = SAP(env=env, **sap_params)
     described: dict[str, tuple[str, BaseAlgorithm]] = {
-        "SAP": (f"N = {sap.n_particles}, Q {sap_net_arch()} (sap.yml)", sap),
+        "SAP": (f"N = {sap.n_particles}, Q {sap_net_arch(sap)} (paper; SAP's defaults)", sap),
         "DDPG": ("400-300 (paper)", DDPG("MlpPolicy", env, **small, **paper())),
         "TD3": ("400-300 (paper)", TD3("MlpPolicy", env, **small, **paper())),
         "SAC": ("400-300 (paper)", SAC("MlpPolicy", env, **small, **paper())),
@@ -78,9 +77,9 @@ def table_models() -> dict[str, tuple[str, BaseAlgorithm]]:
     return described
 
 
-def sap_net_arch() -> str:
-    """:return: the hidden layer sizes of SAP's Q network in sap.yml's HalfCheetah entry, as ``400-300-300``"""
-    return "-".join(map(str, sap_hyperparams(ENV_ID)[0]["policy_kwargs"]["net_arch"]))
+def sap_net_arch(model: SAP) -> str:
+    """:return: the hidden layer sizes of a SAP model's Q network, as ``400-300-300``"""
+    return "-".join(map(str, model.policy.net_arch))
 
 
 def fmt(value: int | None) -> str:
@@ -109,7 +108,7 @@ def differences(counts: dict[str, dict[str, int]], models: dict[str, BaseAlgorit
     sap, sac, sac_default = counts["SAP"], counts["SAC"], counts["SAC, SB3 default"]
     n_particles, action_dim = models["SAP"].n_particles, models["SAP"].action_space.shape[0]
     q_gap = sap["Q"] - PAPER["SAP"][1]
-    widths = sap_net_arch().split("-")
+    widths = sap_net_arch(models["SAP"]).split("-")
     lines = [
         f"- **SAP's pi** is the particle set: {n_particles} particles x {action_dim} dimensions x (mean, std) = "
         f"{sap['pi']:,}, as in the paper.",

@@ -11,12 +11,13 @@ speed:
 All models live in one process. Each is first run past ``learning_starts`` (so that every timed step
 trains, and torch.compile has compiled), then the models take turns: in each round every model trains
 ``--steps`` more steps, timed. A model's figure is the median over rounds; the SAP/SAC ratio divides
-medians. SAC, TD3 and DDPG use rl-zoo3's HalfCheetah-v4 settings (SAC's are its defaults), SAP the
-HalfCheetah-v4 entry of hyperparams/sap.yml with N overridden. All keep one gradient step per env step.
+medians. SAC, TD3 and DDPG use rl-zoo3's HalfCheetah-v4 settings (SAC's are its defaults); SAP its own
+defaults (the paper's configuration: N = 128, batch 100, a 400-300-300 Q) with each speed option, and the
+HalfCheetah-v4 entry of hyperparams/sap.yml (tuned). All keep one gradient step per env step.
 ``learning_starts`` is lowered to ``--learning-starts`` for every model: it only delays the timed part.
 
 returns: each fast-path option against the exact path, same seeds, on Pendulum-v1 (sap.yml, 10k steps)
-and on HalfCheetah-v4 (sap.yml with N = 128, ``--cheetah-steps`` steps after the authors' 10k warm-up).
+and on HalfCheetah-v4 (SAP's defaults, ``--cheetah-steps`` steps after the authors' 10k warm-up).
 The return is the mean of 10 (Pendulum) or 3 (HalfCheetah) deterministic evaluation episodes.
 """
 
@@ -48,10 +49,14 @@ HEADINGS = {
 
 
 def sap_variants() -> dict[str, dict[str, Any]]:
-    """sap.yml's HalfCheetah-v4 entry as it is (the defaults, target_precision "auto"), and with each option forced."""
-    base = load_hyperparams(ENV_ID)
-    base.pop("n_timesteps")
+    """
+    SAP's defaults (the paper's configuration, target_precision "auto") and each speed option forced on them;
+    and sap.yml's HalfCheetah-v4 entry, the configuration recommended for the task.
+    """
+    base: dict[str, Any] = {"policy": "MlpPolicy"}
     resolved, _ = resolve_precision("auto", th.device("cpu"))
+    tuned = load_hyperparams(ENV_ID)
+    tuned.pop("n_timesteps")
     return {
         f"SAP N=128 defaults (auto: {resolved})": {**base},
         "SAP N=128 float32": {**base, "target_precision": "float32"},
@@ -60,6 +65,7 @@ def sap_variants() -> dict[str, dict[str, Any]]:
         "SAP N=128 K=32 (auto)": {**base, "target_subset": 32},
         "SAP N=64 (auto)": {**base, "n_particles": 64},
         "SAP N=16 (auto)": {**base, "n_particles": 16},
+        f"SAP sap.yml {ENV_ID} (N={tuned['n_particles']}, auto)": tuned,
     }
 
 
@@ -112,10 +118,12 @@ def option_params(option: dict[str, Any], n_particles: int) -> dict[str, Any]:
 
 def seeded_return(env_id: str, option: dict[str, Any], seed: int, timesteps: int | None, episodes: int) -> float:
     th.set_num_threads(1)  # runs go side by side, one per core
-    overrides: dict[str, Any] = {} if timesteps is None else {"n_timesteps": timesteps}
     if env_id == ENV_ID:
-        overrides["n_particles"] = 128
-    params, n_timesteps = sap_hyperparams(env_id, **overrides)
+        # SAP's defaults, the paper's configuration, with the authors' 10k warm-up.
+        params: dict[str, Any] = {"policy": "MlpPolicy"}
+        n_timesteps = int(timesteps or 1_000_000)
+    else:
+        params, n_timesteps = sap_hyperparams(env_id, **({} if timesteps is None else {"n_timesteps": timesteps}))
     params.update(option_params(option, params["n_particles"]))
     return train_and_evaluate(env_id, params, n_timesteps, seed=seed, n_eval_episodes=episodes).mean_return
 
@@ -155,7 +163,7 @@ def returns(args: argparse.Namespace) -> list[str]:
         *provenance(
             f"{args.workers} runs side by side, 1 thread each. Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, "
             "mean of 10 deterministic episodes. "
-            f"HalfCheetah-v4: sap.yml with N = 128, {args.cheetah_steps} steps (10k of them warm-up), "
+            f"HalfCheetah-v4: SAP's defaults, {args.cheetah_steps} steps (10k of them warm-up), "
             f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes."
         ),
         "",
@@ -189,8 +197,7 @@ def returns(args: argparse.Namespace) -> list[str]:
 
 def profile(args: argparse.Namespace) -> list[str]:
     """Where one SAP N=128 step goes: each phase of ``train()`` and of acting, timed on its own."""
-    base = load_hyperparams(ENV_ID)
-    base.pop("n_timesteps")
+    base: dict[str, Any] = {"policy": "MlpPolicy"}  # SAP's defaults, the paper's configuration
     lines = [
         *provenance(
             "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,\n"
