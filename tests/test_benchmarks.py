@@ -163,9 +163,11 @@ def test_variants_map_to_folders():
         "sap-grad-res",
         {"particle_update": "naive", "resampling": "random"},
     )
-    # A variant equal to sap.yml's entry is the plain sap run, made once.
-    assert run.variant_spec("HalfCheetah-v4", "n128") == ("sap", {})
+    # A variant equal to sap.yml's entry is the plain sap run, made once (Walker2d-v4: the authors' N = 128).
+    assert run.variant_spec("Walker2d-v4", "n128") == ("sap", {})
     assert run.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
+    # HalfCheetah-v4's tuned entry has N = 8, so N = 128 is a run of its own.
+    assert run.variant_spec("HalfCheetah-v4", "n128") == ("sap-n128", {"n_particles": 128})
     # Swimmer's entry resamples by DPP, so the paper's SAP variant (random resampling) is a run of its own.
     assert run.variant_spec("Swimmer-v4", "sap")[0] == "sap-weighted-res"
     specs = run.build_grid(
@@ -173,7 +175,7 @@ def test_variants_map_to_folders():
             ["--algos", "sap", "--envs", "HalfCheetah-v4", "--seeds", "0", "--variants", "sap", "n128", "n16"]
         )
     )
-    assert [spec.folder for spec in specs] == ["sap", "sap-n16"]
+    assert [spec.folder for spec in specs] == ["sap", "sap-n128", "sap-n16"]
 
 
 def test_params_table_counts_the_models(tmp_path):
