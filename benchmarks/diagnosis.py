@@ -20,7 +20,10 @@ import numpy as np
 from benchmarks.common import RESULTS, provenance, write_results
 from benchmarks.precision import shown
 from benchmarks.records import Run, load_runs
+from sb3_sap.hyperparams import load_hyperparams, parse_policy_kwargs
 
+# sap.yml keeps the authors' HalfCheetah settings (SAP's class defaults) on its Ant-v4 entry.
+AUTHORS_ENTRY = "Ant-v4"
 COLUMNS = ("train/q_mean", "train/policy_entropy", "train/particle_on_bound", "train/particle_mean_rms", "rollout/ep_rew_mean")
 
 
@@ -35,16 +38,19 @@ def last_values(run: Run) -> dict[str, float]:
 
 
 def changes(run: Run) -> str:
-    """:return: what the run changed from sap.yml's entry, as ``-params`` gave it"""
-    overrides = run.record.get("hyperparams") or {}
-    return ", ".join(f"{key} {value}" for key, value in sorted(overrides.items())) or "(the entry as it is)"
+    """:return: where the run's config differs from the authors' HalfCheetah settings (the warm-up aside)"""
+    ignored = ("n_timesteps", "learning_starts")
+    authors = {key: value for key, value in load_hyperparams(AUTHORS_ENTRY).items() if key not in ignored}
+    config = parse_policy_kwargs({key: value for key, value in run.record.get("config", {}).items() if key not in ignored})
+    differing = {key: value for key, value in config.items() if authors.get(key) != value}
+    return ", ".join(f"{key} {value}" for key, value in sorted(differing.items())) or "(the authors' settings)"
 
 
 def table(folder: Path) -> list[str]:
     """:return: the Markdown table of every configuration under ``folder``"""
     lines = [
-        "| configuration | changes to sap.yml's entry | task | seed | evaluations (every 5k steps) | final | Q mean "
-        "| entropy (exp H) | on surface | mean RMS | training return | steps/s |",
+        "| configuration | changes to the authors' HalfCheetah settings | task | seed | evaluations (every 5k steps) | final "
+        "| Q mean | entropy (exp H) | on surface | mean RMS | training return | steps/s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = []

@@ -245,7 +245,7 @@ def test_diagnosis_table_reads_the_committed_records():
     paper = next(line for line in lines if line.startswith("| paper |"))
     # The paper's entry at 30k steps: its final return and its evaluations, from the record.
     record = json.loads((RESULTS / "diagnosis/paper/sap/HalfCheetah-v4_1/record.json").read_text())
-    assert f"| {record['final_return']:.0f} |" in paper and "(the entry as it is)" in paper
+    assert f"| {record['final_return']:.0f} |" in paper and "(the authors' settings)" in paper
 
 
 def test_tuning_table_from_a_journal(tmp_path):
