@@ -14,6 +14,6 @@
   - - hyperparams
     - {}
   - - seed
-    - 0
+    - 20
   - - variant
     - default
