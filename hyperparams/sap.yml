@@ -86,6 +86,9 @@ HalfCheetah-v4:
   sigma_max: 0.058                  # tuned
   particle_update_interval: 50      # tuned
   n_critics: 2                      # tuned
+  # Not the study's 400-300-300 Q: at 50k steps over seeds 0, 10, 20 that gave 3343, 2643, 2635 at 44-78
+  # steps/s, and 256-256 gives 2957, 2614, 2746 at about 200 (benchmarks/results/diagnosis.md).
+  policy_kwargs: "dict(net_arch=[256, 256])"
 
 # Hopper: authors' script (N 64, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
 Hopper-v4: &hopper
