@@ -34,6 +34,12 @@ def machine_description() -> str:
     )
 
 
+def shown(path: Path) -> str:
+    """:return: ``path`` from the repository root when it lies inside, so that committed reports hold no local paths"""
+    root = Path(__file__).resolve().parents[1]
+    return str(path.resolve().relative_to(root)) if path.resolve().is_relative_to(root) else str(path)
+
+
 def command_line() -> str:
     """:return: the command that started this process, as a user would type it"""
     argv = list(sys.argv)

@@ -17,8 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import RESULTS, provenance, write_results
-from benchmarks.precision import shown
+from benchmarks.common import RESULTS, provenance, shown, write_results
 from benchmarks.records import Run, load_runs, random_score
 
 RATIO = 0.9

@@ -15,14 +15,8 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.common import RESULTS, marked, provenance, write_results
+from benchmarks.common import RESULTS, marked, provenance, shown, write_results
 from benchmarks.records import Run, load_runs, n_particles
-
-
-def shown(path: Path) -> str:
-    """:return: ``path`` relative to the working directory where it lies under it (the repository root)"""
-    path = path.resolve()
-    return str(path.relative_to(Path.cwd())) if path.is_relative_to(Path.cwd()) else str(path)
 
 
 def summary(runs: list[Run]) -> tuple[list[float], float, float, float]:

@@ -20,7 +20,7 @@ from matplotlib import pyplot as plt
 from rliable import library as rly
 from rliable import metrics, plot_utils
 
-from benchmarks.common import RESULTS, command_line, machine_description, marked, write_results
+from benchmarks.common import RESULTS, command_line, machine_description, marked, shown, write_results
 from benchmarks.records import (
     BASELINES,
     PROTOCOL,
@@ -246,12 +246,6 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         draw = partial(curves_figure, groups, ["sap", *BASELINES], env_id, title=title)
         add(f"{title}, {env_id}", f"{figure or 'curves'}_{env_id}", draw, f"SAP or a baseline on {env_id}")
     return lines
-
-
-def shown(path: Path) -> str:
-    """:return: ``path`` from the repository root when it lies inside, so that committed reports hold no local paths"""
-    root = Path(__file__).resolve().parents[1]
-    return str(path.resolve().relative_to(root)) if path.resolve().is_relative_to(root) else str(path)
 
 
 def readme_figures(out: Path, runs: list[Run]) -> list[str]:

@@ -18,8 +18,7 @@ from pathlib import Path
 
 import optuna
 
-from benchmarks.common import RESULTS, provenance, write_results
-from benchmarks.precision import shown
+from benchmarks.common import RESULTS, provenance, shown, write_results
 from sb3_sap.zoo import convert_sap_params
 
 STUDY = "sap-HalfCheetah-v4-30k"
