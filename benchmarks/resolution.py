@@ -12,39 +12,18 @@ Usage::
 """
 
 import argparse
-import ast
 import time
 from pathlib import Path
 
-import numpy as np
 import torch as th
-from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.evaluation import evaluate_policy
+from rl_zoo3.utils import StoreDict
 
 from benchmarks.common import RESULTS, provenance, write_results
-from sb3_sap.evaluation import EVAL_SEED_OFFSET, sap_hyperparams, train_and_evaluate
+from benchmarks.training import LEARNING_STARTS_FRACTION
+from sb3_sap.evaluation import evaluate, sap_hyperparams, train_and_evaluate
 
 # (refine_steps, refine_step_size) of each row; (0, ...) is the paper's policy.
 SETTINGS = ((0, 0.1), (5, 0.05), (5, 0.1), (10, 0.1), (20, 0.2))
-LEARNING_STARTS_FRACTION = 10  # the budget rule of benchmarks.run
-
-
-def parse_overrides(pairs: list[str]) -> dict:
-    """:return: ``key:value`` pairs, each value read as a Python literal, as rl-zoo3's ``-params`` reads them"""
-    overrides = {}
-    for pair in pairs:
-        key, value = pair.split(":", 1)
-        overrides[key] = ast.literal_eval(value)
-    return overrides
-
-
-def evaluate(model, env_id: str, seed: int, episodes: int, deterministic: bool) -> tuple[float, float]:
-    """:return: mean and std of the return over ``episodes`` episodes of a freshly seeded evaluation env"""
-    env = make_vec_env(env_id, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
-    returns, _ = evaluate_policy(
-        model, env, n_eval_episodes=episodes, deterministic=deterministic, return_episode_rewards=True
-    )
-    return float(np.mean(returns)), float(np.std(returns))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -53,11 +32,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--budget", type=int, default=30_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=10)
-    parser.add_argument("-params", "--hyperparams", nargs="*", default=[], help="key:value overrides of sap.yml's entry")
+    # rl-zoo3's own key:value parser, as benchmarks.run uses it.
+    parser.add_argument(
+        "-params", "--hyperparams", nargs="+", action=StoreDict, default={}, help="key:value overrides of sap.yml's entry"
+    )
     parser.add_argument("--out", type=Path, default=RESULTS / "resolution.md")
     args = parser.parse_args(argv)
     th.set_num_threads(1)
-    overrides = parse_overrides(args.hyperparams)
+    overrides = args.hyperparams
     hyperparams, file_steps = sap_hyperparams(args.env, **overrides)
     if args.budget < file_steps:
         hyperparams["learning_starts"] = min(
@@ -71,7 +53,7 @@ def main(argv: list[str] | None = None) -> None:
     for deterministic in (True, False):
         for steps, size in SETTINGS:
             model.policy.refine_steps, model.policy.refine_step_size = steps, size
-            mean, std = evaluate(model, args.env, args.seed, args.episodes, deterministic)
+            mean, std = evaluate(model, args.env, args.seed, args.episodes, deterministic=deterministic)
             acting = "deterministic" if deterministic else "stochastic"
             rows.append(f"| {acting} | {steps} | {size} | {mean:.0f} | {std:.0f} |")
             print(rows[-1], flush=True)

@@ -103,16 +103,14 @@ def experiment_manager_class() -> type:
                 algo_class = ALGOS[self.algo]
                 if self.budget < file_steps and issubclass(algo_class, OffPolicyAlgorithm):
                     default = inspect.signature(algo_class.__init__).parameters["learning_starts"].default
-                    learning_starts = int(hyperparams.get("learning_starts", default))
-                    capped = min(learning_starts, self.budget // LEARNING_STARTS_FRACTION)
-                    if capped != learning_starts:
-                        hyperparams["learning_starts"] = capped
-                        self.budget_rule["learning_starts"] = [learning_starts, capped]
+                    cap = self.budget // LEARNING_STARTS_FRACTION
                     # SAP's exploration warm-up is a warm-up too, under the same rule.
-                    warmup_steps = hyperparams.get("warmup_steps")
-                    if warmup_steps is not None and warmup_steps > self.budget // LEARNING_STARTS_FRACTION:
-                        hyperparams["warmup_steps"] = self.budget // LEARNING_STARTS_FRACTION
-                        self.budget_rule["warmup_steps"] = [int(warmup_steps), hyperparams["warmup_steps"]]
+                    warm_ups = {"learning_starts": hyperparams.get("learning_starts", default)}
+                    warm_ups["warmup_steps"] = hyperparams.get("warmup_steps")
+                    for key, value in warm_ups.items():
+                        if value is not None and int(value) > cap:
+                            hyperparams[key] = cap
+                            self.budget_rule[key] = [int(value), cap]
             # rl-zoo3 saves this sorted copy as config.yml: it must show the values the run used.
             return hyperparams, OrderedDict(sorted(hyperparams.items()))
 

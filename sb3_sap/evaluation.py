@@ -79,10 +79,26 @@ def train_and_evaluate(
     start = time.perf_counter()
     model.learn(n_timesteps, progress_bar=progress_bar)
     train_seconds = time.perf_counter() - start
+    mean_return, std_return = evaluate(model, env_id, seed, n_eval_episodes)
+    return EvaluationResult(mean_return, std_return, int(n_timesteps), train_seconds, model)
+
+
+def evaluate(
+    model: BaseAlgorithm, env_id: str, seed: int, n_eval_episodes: int, deterministic: bool = True
+) -> tuple[float, float]:
+    """
+    Evaluate a model on a fresh env seeded with ``seed + EVAL_SEED_OFFSET``.
+
+    :param model: the model
+    :param env_id: a Gymnasium environment id
+    :param seed: the training seed the evaluation seed derives from
+    :param n_eval_episodes: evaluation episodes
+    :param deterministic: act deterministically
+    :return: mean and standard deviation of the episodes' returns
+    """
     eval_env = make_vec_env(env_id, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
     returns, _ = evaluate_policy(
-        model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True, return_episode_rewards=True
+        model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=deterministic, return_episode_rewards=True
     )
     assert isinstance(returns, list), "return_episode_rewards=True gives the episodes' returns"
-    mean_return, std_return = float(np.mean(returns)), float(np.std(returns))
-    return EvaluationResult(mean_return, std_return, int(n_timesteps), train_seconds, model)
+    return float(np.mean(returns)), float(np.std(returns))
