@@ -19,9 +19,23 @@ import numpy as np
 
 from benchmarks.common import RESULTS, provenance, shown, write_results
 from benchmarks.records import Run, load_runs, random_score
+from sb3_sap.hyperparams import load_hyperparams
 
 RATIO = 0.9
-ENVS = ("HalfCheetah-v4", "Hopper-v4", "Swimmer-v4")
+# The issue's three tasks, and Walker2d-v4: a task that sap.yml's default entry was not tuned on.
+ENVS = ("HalfCheetah-v4", "Hopper-v4", "Swimmer-v4", "Walker2d-v4")
+# The optuna study behind sap.yml's default entry ran on this task alone (benchmarks/tuning.py); on every other
+# task, the entry's values are untuned.
+TUNED_ON = ("HalfCheetah-v4",)
+
+
+def entry_kind(env_id: str) -> str:
+    """:return: where SAP's values for the task come from, in words"""
+    if env_id in TUNED_ON:
+        return "tuned on this task"
+    if load_hyperparams(env_id) == load_hyperparams("default"):
+        return "default entry, not tuned on this task"
+    return "its own entry"
 
 
 def at_budget(runs: list[Run], budget: int) -> dict[int, float]:
@@ -33,9 +47,9 @@ def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, .
     """:return: the Markdown table, one row per task, and what is missing"""
     groups = load_runs(folder)
     lines = [
-        "| task | SAC per seed | SAP per seed | SAC mean | SAP mean | SAP - SAC | SAP / SAC | normalised SAP "
-        f"| at least {RATIO}x |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| task | SAP's values | SAC per seed | SAP per seed | SAC mean | SAP mean | SAP - SAC | SAP / SAC "
+        f"| normalised SAP | at least {RATIO}x |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     missing = []
     for env_id in envs:
@@ -50,9 +64,10 @@ def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, .
         normalised = f"{(sap_mean - random) / (sac_mean - random):.2f}" if random is not None and sac_mean != random else "n/a"
         verdict = "yes" if sac_mean > 0 and sap_mean >= RATIO * sac_mean else "no"
         per_seed = [", ".join(f"{seed}: {value:.0f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
+        values = entry_kind(env_id)
         lines.append(
-            f"| {env_id} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.0f} | {sap_mean:.0f} | {sap_mean - sac_mean:+.0f} "
-            f"| {ratio} | {normalised} | {verdict} |"
+            f"| {env_id} | {values} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.0f} | {sap_mean:.0f} "
+            f"| {sap_mean - sac_mean:+.0f} | {ratio} | {normalised} | {verdict} |"
         )
     if missing:
         lines += ["", f"Missing at {budget} steps: " + "; ".join(missing) + "."]
@@ -64,13 +79,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--folder", type=Path, default=RESULTS / "records")
     parser.add_argument("--budget", type=int, default=50_000)
     parser.add_argument("--sap-folder", default="sap", help="SAP's folder in the records (a variant's, say)")
+    parser.add_argument("--envs", nargs="+", default=list(ENVS))
     parser.add_argument("--out", type=Path, default=RESULTS / "goal.md")
     args = parser.parse_args(argv)
     extra = (
         f"Records: `{shown(args.folder)}`, runs of {args.budget} steps; final return = the last evaluation's mean over "
         "its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
     )
-    lines = [*provenance(extra), "", *table(args.folder, args.budget, args.sap_folder)]
+    extra += f" SAP's values: sap.yml's entry for the task; its default entry was tuned on {', '.join(TUNED_ON)} alone."
+    lines = [*provenance(extra), "", *table(args.folder, args.budget, args.sap_folder, tuple(args.envs))]
     write_results(args.out, lines, section=f"{args.sap_folder}-{args.budget}", title="SAP against SB3 SAC at short budgets")
     print(args.out.read_text())
 

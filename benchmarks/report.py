@@ -36,7 +36,7 @@ from benchmarks.records import (
     random_score,
     reference,
 )
-from benchmarks.run import RECORDS, variant_spec
+from benchmarks.run import RECORDS, entry_values, variant_spec
 
 Groups = dict[tuple[str, str], list[Run]]
 ABLATION = ("fixed", "grad", "grad+res", "sap")
@@ -240,6 +240,14 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
         draw = partial(curves_figure, groups, counts, env_id, title="Number of particles")
         add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
+        # Not the authors' settings: at a short budget those barely learn (benchmarks/results/diagnosis.md), and a
+        # user's run starts from the entry.
+        entry = entry_values(env_id)
+        lines += [
+            f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry "
+            f'(N = {entry.get("n_particles")}, resampling {entry.get("resampling")!r}), so "sap" is the entry itself.',
+            "",
+        ]
     for env_id in [*FIG3CD, *(env for env in envs if env not in FIG3CD)]:
         figure = FIG3CD.get(env_id)
         title = f"Fig. {figure[3:]}: SAP against the baselines" if figure else "SAP against the baselines"

@@ -25,7 +25,7 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from benchmarks.common import RESULTS, command_line
-from benchmarks.training import RECORD, RunSpec, execute
+from benchmarks.training import RECORD, RunSpec, execute, file_config
 from sb3_sap import SAP
 from sb3_sap.hyperparams import load_hyperparams
 
@@ -47,6 +47,12 @@ VARIANT_FOLDERS = {"fixed": "sap-fixed", "grad": "sap-grad", "grad+res": "sap-gr
 CRASHES = "crashed"
 
 
+def entry_values(env_id: str) -> dict[str, Any]:
+    """:return: SAP's keyword arguments for the task: sap.yml's entry, and SAP's defaults where it is silent"""
+    defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
+    return {**defaults, **load_hyperparams(env_id)}
+
+
 def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
     """
     :param env_id: the task
@@ -55,9 +61,8 @@ def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
         entry for the task is the plain ``sap`` run (e.g. ``n128`` on Walker2d-v4), so it runs once.
     """
     overrides = VARIANTS[variant]
-    entry = load_hyperparams(env_id)
-    defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
-    if all(entry.get(key, defaults.get(key)) == value for key, value in overrides.items()):
+    entry = entry_values(env_id)
+    if all(entry.get(key) == value for key, value in overrides.items()):
         return "sap", {}
     return VARIANT_FOLDERS.get(variant, f"sap-{variant}"), dict(overrides)
 
@@ -98,7 +103,10 @@ def load_records(log_folder: Path) -> dict[tuple[str, str, int], tuple[Path, dic
 
 @dataclass
 class Summary:
-    """What a grid did: runs by outcome (``conflicts``: finished runs with other settings, left alone)."""
+    """
+    What a grid did: runs by outcome. ``conflicts``: finished runs made with other settings, or with other values
+    in the hyperparameter file than it holds now; they are left alone, not re-run.
+    """
 
     finished: list[RunSpec] = field(default_factory=list)
     skipped: list[RunSpec] = field(default_factory=list)
@@ -190,11 +198,18 @@ def run_grid(
         found = records.get((spec.folder, spec.env_id, spec.seed))
         if found is None:
             todo.append(spec)
-        elif all(found[1].get(key) == value for key, value in spec.settings().items()):
-            summary.skipped.append(spec)
-        else:
+        elif any(found[1].get(key) != value for key, value in spec.settings().items()):
             summary.conflicts.append(spec)
             print(f"conflict: {found[0]} holds a finished run with other settings; left alone (use another -f)")
+        elif found[1].get("config") != file_config(spec):
+            # The spec names a file's entry, not its values: a run made before the entry changed is not this run.
+            summary.conflicts.append(spec)
+            print(
+                f"conflict: {found[0]} was made with other values in the hyperparameter file; left alone "
+                "(move it, or use another -f)"
+            )
+        else:
+            summary.skipped.append(spec)
     if summary.skipped:
         print(f"{len(summary.skipped)} of {len(specs)} runs already finished in {log_folder}: skipped")
     if not todo:

@@ -206,6 +206,35 @@ def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
     }
 
 
+def file_config(spec: RunSpec) -> dict[str, Any]:
+    """
+    What a run of ``spec`` would record as its ``config`` now, read from the hyperparameter files as they are
+    (rl-zoo3's, and sap.yml for SAP) with the spec's overrides and the budget rule. Nothing is trained.
+
+    :param spec: the run
+    :return: the config, as JSON-compatible values (empty for the random policy, which has none)
+    """
+    if spec.algo == "random":
+        return {}
+    import rl_zoo3.import_envs  # noqa: F401
+
+    from sb3_sap.zoo import register
+
+    register()
+    with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
+        manager = experiment_manager_class()(
+            argparse.Namespace(**spec.settings()),
+            spec.algo,
+            spec.env_id,
+            tmp,
+            hyperparams=dict(spec.hyperparams) or None,
+            seed=spec.seed,
+            budget=spec.budget,
+        )
+        _, saved_hyperparams = manager.read_hyperparameters()
+    return json.loads(json.dumps(saved_hyperparams, default=str))
+
+
 def random_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
     """
     Evaluate a uniform random policy with the runs' evaluation protocol: the random score of normalisation.

@@ -11,22 +11,30 @@
 # The authors' "3-layer" Q feeds the action into its second layer; an MLP on (s, a) of 400-300-300 is
 # the network the paper's text and Table I describe. Their "2-layer" Q is matched by 400-300.
 
-default:
-  n_timesteps: !!float 1e6          # authors: 1M steps
+# What `--algo sap` uses on a task without an entry, and the base of the entries below that were not tuned
+# on their own task: HalfCheetah-v4's tuned values (the study below), which learn at short budgets. Checked on
+# tasks they were not tuned on: Hopper-v4 and Swimmer-v4 against SAC (benchmarks/results/goal.md), and the
+# tasks in benchmarks/results/default_entry.md. The paper-faithful configuration (SAP's class defaults) is the
+# Ant-v4 entry.
+default: &short_budget
+  n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
-  learning_starts: 10000            # authors
-  batch_size: 100                   # authors
-  learning_rate: !!float 1e-4       # authors (Q)
-  particle_learning_rate: !!float 1e-2  # authors (means and stds)
-  tau: 0.001                        # paper and authors
-  gamma: 0.99                       # authors
-  n_particles: 128                  # paper Table I; authors' grid {128, 64, 16}
-  ent_coef: 0.1                     # authors' middle value of {0.5, 0.1, 0.01}
-  d_min: 0.548                      # authors' min_d 0.3 (squared distance)
-  sigma_max: 0.1                    # authors: bound / 10
-  particle_update_interval: 100     # paper and authors: c = 100
+  learning_starts: 10000            # authors, zoo
+  batch_size: 256                   # tuned on HalfCheetah-v4
+  learning_rate: !!float 1.66e-3    # tuned on HalfCheetah-v4
+  particle_learning_rate: !!float 1.9e-3  # tuned on HalfCheetah-v4
+  tau: 0.0106                       # tuned on HalfCheetah-v4
+  gamma: 0.9995                     # tuned on HalfCheetah-v4
+  n_particles: 8                    # tuned on HalfCheetah-v4
+  ent_coef: 0.073                   # tuned on HalfCheetah-v4
+  d_min: 0.95                       # tuned on HalfCheetah-v4
+  sigma_max: 0.058                  # tuned on HalfCheetah-v4
+  particle_update_interval: 50      # tuned on HalfCheetah-v4
+  n_critics: 2                      # tuned on HalfCheetah-v4
   resampling: 'random'              # authors (HalfCheetah, Ant)
-  policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper
+  # Not the study's 400-300-300 Q: at 50k steps over seeds 0, 10, 20 that gave 3343, 2643, 2635 at 44-78
+  # steps/s, and 256-256 gives 2957, 2614, 2746 at about 200 (benchmarks/results/diagnosis.md).
+  policy_kwargs: "dict(net_arch=[256, 256])"
 
 # Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps),
 # `python benchmarks/pendulum_check.py` (benchmarks/results/pendulum.md). tests/test_learning.py trains
@@ -47,7 +55,7 @@ Pendulum-v1:
 # The authors' HalfCheetah settings (their script: N in {128, 64, 16}, min_d 0.3, alpha in {0.5, 0.1, 0.01},
 # 3-layer Q, random resampling, seeds 0-40); they ran Ant with the same grid. N = 128 is the paper's Table I;
 # the paper does not say which alpha of the grid won for it, so this takes the grid's middle. These are SAP's
-# class defaults too: the paper-faithful configuration, the base of the entries below that were not tuned.
+# class defaults too: the paper-faithful configuration.
 Ant-v4: &authors_halfcheetah
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
@@ -74,41 +82,20 @@ Ant-v4: &authors_halfcheetah
 # Checked at 50k steps against SAC over seeds 0, 10, 20 in benchmarks/results/goal.md. The authors' values
 # are the Ant-v4 entry above.
 HalfCheetah-v4:
-  <<: *authors_halfcheetah
-  batch_size: 256                   # tuned
-  learning_rate: !!float 1.66e-3    # tuned
-  particle_learning_rate: !!float 1.9e-3  # tuned
-  tau: 0.0106                       # tuned
-  gamma: 0.9995                     # tuned
-  n_particles: 8                    # tuned
-  ent_coef: 0.073                   # tuned
-  d_min: 0.95                       # tuned
-  sigma_max: 0.058                  # tuned
-  particle_update_interval: 50      # tuned
-  n_critics: 2                      # tuned
-  # Not the study's 400-300-300 Q: at 50k steps over seeds 0, 10, 20 that gave 3343, 2643, 2635 at 44-78
-  # steps/s, and 256-256 gives 2957, 2614, 2746 at about 200 (benchmarks/results/diagnosis.md).
-  policy_kwargs: "dict(net_arch=[256, 256])"
+  <<: *short_budget
 
-# Hopper: authors' script (N 64, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
-Hopper-v4: &hopper
-  <<: *authors_halfcheetah
-  n_particles: 64                   # authors
-  ent_coef: 0.2                     # authors' grid {0.5, 0.2, 0.1}, its middle
-  d_min: 0.316                      # authors' min_d 0.1
-  resampling: 'dpp'                 # authors
-  policy_kwargs: "dict(net_arch=[400, 300])"  # authors' 2-layer Q
+# Hopper, Swimmer, Walker2d and Humanoid: the default entry, not tuned on these tasks, with zoo's budgets.
+# The authors' own settings for 1M steps differ from the Ant-v4 entry's as follows. Hopper: N 64, min_d 0.1
+# (d_min 0.316), alpha in {0.5, 0.2, 0.1}, a 2-layer Q (400-300) and DPP resampling. Swimmer: the same with N 32.
+Hopper-v4:
+  <<: *short_budget
 
-# Swimmer: authors' script (N 32, min_d 0.1, alpha in {0.5, 0.2, 0.1}, 2-layer Q, DPP resampling).
-# gamma stays the authors' 0.99; rl-zoo3 uses 0.999 for SAC and TQC on Swimmer.
 Swimmer-v4:
-  <<: *hopper
-  n_particles: 32                   # authors
+  <<: *short_budget
 
-# Walker2d and Humanoid: not run by the authors; the HalfCheetah settings, with zoo's budgets.
 Walker2d-v4:
-  <<: *authors_halfcheetah
+  <<: *short_budget
 
 Humanoid-v4:
-  <<: *authors_halfcheetah
+  <<: *short_budget
   n_timesteps: !!float 2e6          # zoo

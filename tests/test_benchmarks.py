@@ -6,6 +6,7 @@ Every run writes into pytest's tmp_path, never into the committed records.
 import json
 import os
 import pickle
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -76,7 +77,7 @@ def test_tiny_grid_through_the_local_pool(tiny_grid):
     assert "train/particle_mean_distance" in header and "train/particle_close_pairs" in header
 
 
-def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch):
+def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch, tmp_path):
     folder, _ = tiny_grid
     before = sorted(folder.rglob("*"))
 
@@ -90,6 +91,15 @@ def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch):
     # Other settings in the same folder are not mixed in: they are reported as conflicts.
     summary = run.main([*TINY[:-4], "--eval-episodes", "3", "--workers", "2", "-f", str(folder)])
     assert len(summary.conflicts) == 6 and not summary.finished
+    # Nor is a run made with other values in the hyperparameter file than it holds now (an entry that changed).
+    copy = tmp_path / "grid"
+    shutil.copytree(folder, copy)
+    path = copy / "sap" / f"{ENV}_1" / "record.json"
+    record = json.loads(path.read_text())
+    record["config"]["batch_size"] = 7
+    path.write_text(json.dumps(record))
+    summary = run.main([*TINY, "-f", str(copy)])
+    assert [spec.seed for spec in summary.conflicts] == [record["seed"]] and len(summary.skipped) == 5
 
 
 def test_a_crash_is_reported_and_the_grid_goes_on(tiny_grid):
@@ -163,13 +173,14 @@ def test_variants_map_to_folders():
         "sap-grad-res",
         {"particle_update": "naive", "resampling": "random"},
     )
-    # A variant equal to sap.yml's entry is the plain sap run, made once (Walker2d-v4: the authors' N = 128).
-    assert run.variant_spec("Walker2d-v4", "n128") == ("sap", {})
+    # A variant equal to sap.yml's entry is the plain sap run, made once (Ant-v4: the authors' N = 128).
+    assert run.variant_spec("Ant-v4", "n128") == ("sap", {})
     assert run.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
     # HalfCheetah-v4's tuned entry has N = 8, so N = 128 is a run of its own.
     assert run.variant_spec("HalfCheetah-v4", "n128") == ("sap-n128", {"n_particles": 128})
-    # Swimmer's entry resamples by DPP, so the paper's SAP variant (random resampling) is a run of its own.
-    assert run.variant_spec("Swimmer-v4", "sap")[0] == "sap-weighted-res"
+    # A task without an entry takes the default entry's (N = 8).
+    assert run.variant_spec("Reacher-v4", "n16") == ("sap-n16", {"n_particles": 16})
+    assert run.variant_spec("Reacher-v4", "sap") == ("sap", {})
     specs = run.build_grid(
         run.parser().parse_args(
             ["--algos", "sap", "--envs", "HalfCheetah-v4", "--seeds", "0", "--variants", "sap", "n128", "n16"]
@@ -279,5 +290,8 @@ def test_goal_table_from_the_tiny_grid(tiny_grid):
     (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
     sac, sap = (np.mean([returns[(algo, seed)] for seed in (0, 1)]) for algo in ("sac", "sap"))
     assert f"| {sac:.0f} | {sap:.0f} | {sap - sac:+.0f} |" in row
+    assert row.startswith(f"| {ENV} | its own entry |")
+    assert goal.entry_kind("HalfCheetah-v4") == "tuned on this task"
+    assert goal.entry_kind("Hopper-v4") == goal.entry_kind("Reacher-v4") == "default entry, not tuned on this task"
     # A budget no run was made with is reported missing, not compared.
     assert goal.table(folder, 300, envs=(ENV,))[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
