@@ -3,8 +3,14 @@
 Both come from :mod:`benchmarks.run` records made with the same budget and the same ``learning_starts`` rule; SAP
 takes ``hyperparams/sap.yml`` and SAC rl-zoo3's settings::
 
-    python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 Hopper-v4 Swimmer-v4 --seeds 0 10 20 \\
-        --budget 50000 --eval-freq 5000
+    python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 Hopper-v4 Swimmer-v4 Walker2d-v4 \\
+        --seeds 0 10 20 --budget 50000 --eval-freq 5000
+
+and at 100k steps on HalfCheetah-v4, in a folder of its own (a folder holds one run per task and seed)::
+
+    python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 --seeds 0 10 20 --budget 100000 \\
+        --eval-freq 5000 -f benchmarks/results/records-100k
+    python -m benchmarks.goal --folder benchmarks/results/records-100k --budget 100000 --envs HalfCheetah-v4
 
 Usage: ``python -m benchmarks.goal [--folder benchmarks/results/records] [--budget 50000]``. The bar: SAP's mean over
 seeds is at least ``RATIO`` times SAC's. A ratio of two means only says something where SAC's mean is positive; the
