@@ -3,6 +3,7 @@ rl-zoo3 settings."""
 
 import platform
 import re
+import shlex
 import sys
 from pathlib import Path
 from typing import Any
@@ -41,13 +42,13 @@ def shown(path: Path) -> str:
 
 
 def command_line() -> str:
-    """:return: the command that started this process, as a user would type it"""
+    """:return: the command that started this process, as a user would type it (quoted for a POSIX shell)"""
     argv = list(sys.argv)
     module = getattr(sys.modules.get("__main__"), "__spec__", None)
     if module is not None and module.name:
         # ``python -m benchmarks.x`` leaves the file's path in argv[0]; show the module, as typed.
-        return " ".join(["python", "-m", module.name.removesuffix(".__main__"), *argv[1:]])
-    return " ".join(["python", *argv])
+        return shlex.join(["python", "-m", module.name.removesuffix(".__main__"), *argv[1:]])
+    return shlex.join(["python", *argv])
 
 
 def provenance(extra: str = "") -> list[str]:

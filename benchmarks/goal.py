@@ -49,9 +49,26 @@ def at_budget(runs: list[Run], budget: int) -> dict[int, float]:
     return {run.record["seed"]: run.final for run in runs if run.record.get("n_timesteps") == budget}
 
 
-def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, ...] = ENVS) -> list[str]:
-    """:return: the Markdown table, one row per task, and what is missing"""
+def table(
+    folder: Path,
+    budget: int,
+    sap_folder: str = "sap",
+    envs: tuple[str, ...] = ENVS,
+    sac_records: Path | None = None,
+    label: str | None = None,
+) -> list[str]:
+    """
+    :param folder: the records of SAP's runs
+    :param budget: the runs' training steps
+    :param sap_folder: SAP's algorithm folder in them
+    :param envs: the tasks, one row each
+    :param sac_records: the records of SAC's and the random policy's runs (default: ``folder``)
+    :param label: what the "SAP's values" column says (default: where sap.yml's values for the task come from)
+    :return: the Markdown table, one row per task, and what is missing
+    """
     groups = load_runs(folder)
+    if sac_records is not None:
+        groups = {**load_runs(sac_records), **{key: runs for key, runs in groups.items() if key[0] == sap_folder}}
     lines = [
         "| task | SAP's values | SAC per seed | SAP per seed | SAC mean | SAP mean | SAP - SAC | SAP / SAC "
         f"| normalised SAP | at least {RATIO}x |",
@@ -60,7 +77,8 @@ def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, .
     missing = []
     for env_id in envs:
         sac = at_budget(groups.get(("sac", env_id), []), budget)
-        sap = at_budget(groups.get((sap_folder, env_id), []), budget)
+        sap_runs = [run for run in groups.get((sap_folder, env_id), []) if run.record.get("n_timesteps") == budget]
+        sap = at_budget(sap_runs, budget)
         if not sac or not sap:
             missing.append(f"{env_id}: " + ", ".join(name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs))
             continue
@@ -70,7 +88,8 @@ def table(folder: Path, budget: int, sap_folder: str = "sap", envs: tuple[str, .
         normalised = f"{(sap_mean - random) / (sac_mean - random):.2f}" if random is not None and sac_mean != random else "n/a"
         verdict = "yes" if sac_mean > 0 and sap_mean >= RATIO * sac_mean else "no"
         per_seed = [", ".join(f"{seed}: {value:.0f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
-        values = entry_kind(env_id)
+        overrides = sorted({f"{key}={value!r}" for run in sap_runs for key, value in run.record["hyperparams"].items()})
+        values = label or entry_kind(env_id) + (f", with {', '.join(overrides)}" if overrides else "")
         lines.append(
             f"| {env_id} | {values} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.0f} | {sap_mean:.0f} "
             f"| {sap_mean - sac_mean:+.0f} | {ratio} | {normalised} | {verdict} |"
@@ -86,15 +105,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--budget", type=int, default=50_000)
     parser.add_argument("--sap-folder", default="sap", help="SAP's folder in the records (a variant's, say)")
     parser.add_argument("--envs", nargs="+", default=list(ENVS))
+    parser.add_argument("--sac-records", type=Path, default=None, help="SAC's records, if not in --folder")
+    parser.add_argument("--label", default=None, help='the "SAP\'s values" column (default: from sap.yml)')
+    parser.add_argument("--section", default=None, help="the results section's name (default: <sap-folder>-<budget>)")
     parser.add_argument("--out", type=Path, default=RESULTS / "goal.md")
     args = parser.parse_args(argv)
+    sac_records = "" if args.sac_records is None else f" (SAC's and the random policy's: `{shown(args.sac_records)}`)"
     extra = (
-        f"Records: `{shown(args.folder)}`, runs of {args.budget} steps; final return = the last evaluation's mean over "
-        "its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
+        f"Records: `{shown(args.folder)}`{sac_records}, runs of {args.budget} steps; final return = the last "
+        "evaluation's mean over its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
     )
     extra += f" SAP's values: sap.yml's entry for the task; its default entry was tuned on {', '.join(TUNED_ON)} alone."
-    lines = [*provenance(extra), "", *table(args.folder, args.budget, args.sap_folder, tuple(args.envs))]
-    write_results(args.out, lines, section=f"{args.sap_folder}-{args.budget}", title="SAP against SB3 SAC at short budgets")
+    lines = [
+        *provenance(extra),
+        "",
+        *table(args.folder, args.budget, args.sap_folder, tuple(args.envs), args.sac_records, args.label),
+    ]
+    section = args.section or f"{args.sap_folder}-{args.budget}"
+    write_results(args.out, lines, section=section, title="SAP against SB3 SAC at short budgets")
     print(args.out.read_text())
 
 

@@ -281,10 +281,13 @@ def test_tuning_table_from_a_journal(tmp_path):
     assert rows[0].startswith("| 1 | 7 | 6 |") and "n_particles" in rows[0] and "batch_size" in rows[0]
 
 
-def test_goal_table_from_the_tiny_grid(tiny_grid):
+def test_goal_table_from_the_tiny_grid(tiny_grid, tmp_path):
     from benchmarks import goal
 
     folder, _ = tiny_grid
+    # SAP's records apart from SAC's (a candidate's folder) give the same row.
+    shutil.copytree(folder / "sap", tmp_path / "sap")
+    assert goal.table(tmp_path, 200, envs=(ENV,), sac_records=folder) == goal.table(folder, 200, envs=(ENV,))
     returns = final_returns(folder)
     lines = goal.table(folder, 200, envs=(ENV,))
     (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
