@@ -155,6 +155,9 @@ def normalised_scores(
             notes.append(f"{env_id}: no cited reference score")
         elif random_score(groups, env_id) is None:
             notes.append(f"{env_id}: no random-policy record (`python -m benchmarks.run --algos random --envs {env_id}`)")
+        elif not any(groups.get((folder, env_id)) for folder in folders):
+            # rliable needs every algorithm on every task: a task no algorithm has run yet would leave out all.
+            notes.append(f"{env_id}: no algorithm has runs on it yet")
         else:
             tasks.append(env_id)
     scores = {}
