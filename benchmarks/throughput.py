@@ -51,12 +51,14 @@ HEADINGS = {
 def sap_variants() -> dict[str, dict[str, Any]]:
     """
     SAP's defaults (the paper's configuration, target_precision "auto") and each speed option forced on them;
-    and sap.yml's HalfCheetah-v4 entry, the configuration recommended for the task.
+    and sap.yml's HalfCheetah-v4 entry, the configuration recommended for the task, and Swimmer-v4's.
     """
     base: dict[str, Any] = {"policy": "MlpPolicy"}
     resolved, _ = resolve_precision("auto", th.device("cpu"))
     tuned = load_hyperparams(ENV_ID)
     tuned.pop("n_timesteps")
+    swimmer = load_hyperparams("Swimmer-v4")
+    swimmer.pop("n_timesteps")
     return {
         f"SAP N=128 defaults (auto: {resolved})": {**base},
         "SAP N=128 float32": {**base, "target_precision": "float32"},
@@ -66,6 +68,8 @@ def sap_variants() -> dict[str, dict[str, Any]]:
         "SAP N=64 (auto)": {**base, "n_particles": 64},
         "SAP N=16 (auto)": {**base, "n_particles": 16},
         f"SAP sap.yml {ENV_ID} (N={tuned['n_particles']}, auto)": tuned,
+        # Swimmer-v4's entry learns alpha, which costs one more B x N evaluation per step; timed on this task.
+        "SAP sap.yml Swimmer-v4 values (ent_coef auto)": swimmer,
     }
 
 
