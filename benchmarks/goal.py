@@ -44,9 +44,14 @@ def entry_kind(env_id: str) -> str:
     return "its own entry"
 
 
-def at_budget(runs: list[Run], budget: int) -> dict[int, float]:
-    """:return: the final return of each seed's run made with exactly this budget"""
-    return {run.record["seed"]: run.final for run in runs if run.record.get("n_timesteps") == budget}
+def at_budget(runs: list[Run], budget: int) -> list[Run]:
+    """:return: the runs made with exactly this budget"""
+    return [run for run in runs if run.record.get("n_timesteps") == budget]
+
+
+def finals(runs: list[Run]) -> dict[int, float]:
+    """:return: the final return of each seed's run"""
+    return {run.record["seed"]: run.final for run in runs}
 
 
 def table(
@@ -76,9 +81,8 @@ def table(
     ]
     missing = []
     for env_id in envs:
-        sac = at_budget(groups.get(("sac", env_id), []), budget)
-        sap_runs = [run for run in groups.get((sap_folder, env_id), []) if run.record.get("n_timesteps") == budget]
-        sap = at_budget(sap_runs, budget)
+        sap_runs = at_budget(groups.get((sap_folder, env_id), []), budget)
+        sac, sap = finals(at_budget(groups.get(("sac", env_id), []), budget)), finals(sap_runs)
         if not sac or not sap:
             missing.append(f"{env_id}: " + ", ".join(name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs))
             continue

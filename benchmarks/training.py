@@ -156,23 +156,19 @@ def versions() -> dict[str, str]:
     return found
 
 
-def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
+def zoo_manager(spec: RunSpec, folder: Path) -> Any:
     """
-    Train and evaluate with rl-zoo3's ExperimentManager, as ``python -m rl_zoo3.train`` does.
-
     :param spec: the run
     :param folder: the log folder of this run alone
-    :return: the run's folder and what its record says beyond the spec
+    :return: the ExperimentManager that trains ``spec``, with rl-zoo3's envs and SAP registered
     """
     import rl_zoo3.import_envs  # noqa: F401  (rl-zoo3's train registers its envs the same way)
 
     from sb3_sap.zoo import register
 
     register()  # a Ray worker on another machine may lack the start-up hook
-    set_random_seed(spec.seed)
-    args = argparse.Namespace(**spec.settings())
-    manager = experiment_manager_class()(
-        args,
+    return experiment_manager_class()(
+        argparse.Namespace(**spec.settings()),
         spec.algo,
         spec.env_id,
         str(folder),
@@ -185,6 +181,18 @@ def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
         device="cpu",
         budget=spec.budget,
     )
+
+
+def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
+    """
+    Train and evaluate with rl-zoo3's ExperimentManager, as ``python -m rl_zoo3.train`` does.
+
+    :param spec: the run
+    :param folder: the log folder of this run alone
+    :return: the run's folder and what its record says beyond the spec
+    """
+    set_random_seed(spec.seed)
+    manager = zoo_manager(spec, folder)
     model, saved_hyperparams = manager.setup_experiment()
     model.set_logger(configure(manager.save_path, ["csv"]))
     parameters = count_parameters(model)
@@ -216,22 +224,8 @@ def file_config(spec: RunSpec) -> dict[str, Any]:
     """
     if spec.algo == "random":
         return {}
-    import rl_zoo3.import_envs  # noqa: F401
-
-    from sb3_sap.zoo import register
-
-    register()
     with tempfile.TemporaryDirectory() as tmp, contextlib.redirect_stdout(io.StringIO()):
-        manager = experiment_manager_class()(
-            argparse.Namespace(**spec.settings()),
-            spec.algo,
-            spec.env_id,
-            tmp,
-            hyperparams=dict(spec.hyperparams) or None,
-            seed=spec.seed,
-            budget=spec.budget,
-        )
-        _, saved_hyperparams = manager.read_hyperparameters()
+        _, saved_hyperparams = zoo_manager(spec, Path(tmp)).read_hyperparameters()
     return json.loads(json.dumps(saved_hyperparams, default=str))
 
 

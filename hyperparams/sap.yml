@@ -13,9 +13,8 @@
 
 # What `--algo sap` uses on a task without an entry, and the base of the entries below that were not tuned
 # on their own task: HalfCheetah-v4's tuned values (the study below), which learn at short budgets. Checked on
-# tasks they were not tuned on: Hopper-v4 and Swimmer-v4 against SAC (benchmarks/results/goal.md), and the
-# tasks in benchmarks/results/default_entry.md. The paper-faithful configuration (SAP's class defaults) is the
-# Ant-v4 entry.
+# tasks they were not tuned on: Hopper-v4 and Swimmer-v4 against SAC (benchmarks/results/goal.md). The
+# paper-faithful configuration (SAP's class defaults) is the Ant-v4 entry.
 default: &short_budget
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
