@@ -21,7 +21,7 @@ from benchmarks.common import RESULTS, provenance, shown, write_results
 from benchmarks.records import Run, load_runs
 from sb3_sap.hyperparams import load_hyperparams, parse_policy_kwargs
 
-# sap.yml keeps the authors' HalfCheetah settings (SAP's class defaults) on its Ant-v4 entry.
+# sap.yml keeps the authors' HalfCheetah settings (SAP's PAPER_HYPERPARAMS) on its Ant-v4 entry.
 AUTHORS_ENTRY = "Ant-v4"
 COLUMNS = ("train/q_mean", "train/policy_entropy", "train/particle_on_bound", "train/particle_mean_rms", "rollout/ep_rew_mean")
 

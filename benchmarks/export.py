@@ -21,7 +21,7 @@ from stable_baselines3 import SAC
 from torch import nn
 
 from benchmarks.common import RESULTS, marked, provenance, write_results
-from sb3_sap import SAP
+from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.export import export_onnx, export_torchscript
 
 ENV_ID = "HalfCheetah-v4"
@@ -74,8 +74,8 @@ def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("--out", type=Path, default=RESULTS / "export.md")
     args = parser.parse_args()
-    # SAP's class defaults: the paper's configuration.
-    sap = SAP("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0)
+    # The paper's configuration, as the table's row says.
+    sap = SAP("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0, **PAPER_HYPERPARAMS)
     sac = SAC("MlpPolicy", gym.make(ENV_ID), device="cpu", seed=0)
     obs = sap.observation_space.sample()[None].astype(np.float32)
     rows = []

@@ -15,7 +15,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, marked, provenance, write_results
-from sb3_sap import SAP
+from sb3_sap import PAPER_HYPERPARAMS, SAP
 
 ENV_ID = "HalfCheetah-v4"
 # Kang, Lee and Oh, IROS 2019, Table I: pi, Q, V, total (None: the paper has no such network).
@@ -57,20 +57,25 @@ def table_models() -> dict[str, tuple[str, BaseAlgorithm]]:
     env = gym.make(ENV_ID)
     # The replay buffer does not change a parameter count; a small one keeps this quick.
     small = {"buffer_size": 1, "learning_starts": 0, "device": "cpu"}
-    # SAP's class defaults are the paper's configuration (N = 128, a 400-300-300 Q, one critic).
-    sap_params = {"policy": "MlpPolicy", **small}
+    # The paper's configuration (N = 128, a 400-300-300 Q, one critic) is SAP's PAPER_HYPERPARAMS.
+    sap_params = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS, **small}
 
     def paper() -> dict[str, Any]:
         # A new dict for each model: DDPG writes n_critics=1 into the policy_kwargs it is given.
         return {"policy_kwargs": {"net_arch": [400, 300]}}
 
     sap = SAP(env=env, **sap_params)
+    sap_default = SAP("MlpPolicy", env, **small)
     described: dict[str, tuple[str, BaseAlgorithm]] = {
-        "SAP": (f"N = {sap.n_particles}, Q {sap_net_arch(sap)} (paper; SAP's defaults)", sap),
+        "SAP": (f"N = {sap.n_particles}, Q {sap_net_arch(sap)} (paper, PAPER_HYPERPARAMS)", sap),
         "DDPG": ("400-300 (paper)", DDPG("MlpPolicy", env, **small, **paper())),
         "TD3": ("400-300 (paper)", TD3("MlpPolicy", env, **small, **paper())),
         "SAC": ("400-300 (paper)", SAC("MlpPolicy", env, **small, **paper())),
     }
+    described["SAP, default"] = (
+        f"N = {sap_default.n_particles}, {sap_default.n_critics} x Q {sap_net_arch(sap_default)} (SAP's defaults)",
+        sap_default,
+    )
     for algo in (DDPG, TD3, SAC):
         model = algo("MlpPolicy", env, **small)
         described[f"{algo.__name__}, SB3 default"] = (f"{'-'.join(map(str, model.policy.net_arch))} (SB3's default)", model)
@@ -125,6 +130,8 @@ def differences(counts: dict[str, dict[str, int]], models: dict[str, BaseAlgorit
         f"against the paper's {PAPER['SAC'][3]:,}. SB3's learned entropy coefficient (one number, outside the "
         "policy) is not counted.",
         f"- **SB3's default SAC** is 256-256: {sac_default['total']:,} parameters.",
+        f"- **SAP's defaults** are not the paper's (see `SAP`'s docstring): {counts['SAP, default']['total']:,} "
+        f"parameters, {counts['SAP, default']['total'] / sac_default['total']:.1%} of SB3's default SAC.",
         "- **Target networks** (every algorithm's target critic, DDPG's and TD3's target actor, SAP's target "
         "particles) are not counted, here as in the paper: they are Polyak copies, not trained by a gradient.",
         "",

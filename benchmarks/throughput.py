@@ -12,12 +12,13 @@ All models live in one process. Each is first run past ``learning_starts`` (so t
 trains, and torch.compile has compiled), then the models take turns: in each round every model trains
 ``--steps`` more steps, timed. A model's figure is the median over rounds; the SAP/SAC ratio divides
 medians. SAC, TD3 and DDPG use rl-zoo3's HalfCheetah-v4 settings (SAC's are its defaults); SAP its own
-defaults (the paper's configuration: N = 128, batch 100, a 400-300-300 Q) with each speed option, and the
-HalfCheetah-v4 entry of hyperparams/sap.yml (tuned). All keep one gradient step per env step.
+defaults (tuned, and also sap.yml's HalfCheetah-v4 entry: N = 8, batch 256, two 256-256 Q networks) and the
+paper's configuration (``PAPER_HYPERPARAMS``: N = 128, batch 100, a 400-300-300 Q), each with the speed
+options. All keep one gradient step per env step.
 ``learning_starts`` is lowered to ``--learning-starts`` for every model: it only delays the timed part.
 
 returns: each fast-path option against the exact path, same seeds, on Pendulum-v1 (sap.yml, 10k steps)
-and on HalfCheetah-v4 (SAP's defaults, ``--cheetah-steps`` steps after the authors' 10k warm-up).
+and on HalfCheetah-v4 (the paper's configuration, ``--cheetah-steps`` steps after the authors' 10k warm-up).
 The return is the mean of 10 (Pendulum) or 3 (HalfCheetah) deterministic evaluation episodes.
 """
 
@@ -35,7 +36,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, provenance, write_results, zoo_hyperparams
-from sb3_sap import SAP
+from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 from sb3_sap.hyperparams import load_hyperparams
 from sb3_sap.sap.precision import resolve_precision
@@ -50,26 +51,26 @@ HEADINGS = {
 
 def sap_variants() -> dict[str, dict[str, Any]]:
     """
-    SAP's defaults (the paper's configuration, target_precision "auto") and each speed option forced on them;
-    and sap.yml's HalfCheetah-v4 entry, the configuration recommended for the task, and Swimmer-v4's.
+    SAP's defaults (target_precision "auto"), which are also sap.yml's HalfCheetah-v4 entry, with the exact
+    path forced; Swimmer-v4's entry; and the paper's configuration with each speed option forced on it.
     """
-    base: dict[str, Any] = {"policy": "MlpPolicy"}
+    defaults: dict[str, Any] = {"policy": "MlpPolicy"}
+    paper: dict[str, Any] = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS}
     resolved, _ = resolve_precision("auto", th.device("cpu"))
-    tuned = load_hyperparams(ENV_ID)
-    tuned.pop("n_timesteps")
     swimmer = load_hyperparams("Swimmer-v4")
     swimmer.pop("n_timesteps")
     return {
-        f"SAP N=128 defaults (auto: {resolved})": {**base},
-        "SAP N=128 float32": {**base, "target_precision": "float32"},
-        "SAP N=128 float32 compile": {**base, "target_precision": "float32", "compile_target": True},
-        "SAP N=128 bf16 compile": {**base, "target_precision": "bfloat16", "compile_target": True},
-        "SAP N=128 K=32 (auto)": {**base, "target_subset": 32},
-        "SAP N=64 (auto)": {**base, "n_particles": 64},
-        "SAP N=16 (auto)": {**base, "n_particles": 16},
-        f"SAP sap.yml {ENV_ID} (N={tuned['n_particles']}, auto)": tuned,
+        f"SAP defaults (N=8, auto: {resolved})": defaults,
+        "SAP defaults, float32": {**defaults, "target_precision": "float32"},
         # Swimmer-v4's entry learns alpha, which costs one more B x N evaluation per step; timed on this task.
         "SAP sap.yml Swimmer-v4 values (ent_coef auto)": swimmer,
+        f"SAP paper N=128 (auto: {resolved})": paper,
+        "SAP paper N=128 float32": {**paper, "target_precision": "float32"},
+        "SAP paper N=128 float32 compile": {**paper, "target_precision": "float32", "compile_target": True},
+        "SAP paper N=128 bf16 compile": {**paper, "target_precision": "bfloat16", "compile_target": True},
+        "SAP paper N=128 K=32 (auto)": {**paper, "target_subset": 32},
+        "SAP paper N=64 (auto)": {**paper, "n_particles": 64},
+        "SAP paper N=16 (auto)": {**paper, "n_particles": 16},
     }
 
 
@@ -123,8 +124,8 @@ def option_params(option: dict[str, Any], n_particles: int) -> dict[str, Any]:
 def seeded_return(env_id: str, option: dict[str, Any], seed: int, timesteps: int | None, episodes: int) -> float:
     th.set_num_threads(1)  # runs go side by side, one per core
     if env_id == ENV_ID:
-        # SAP's defaults, the paper's configuration, with the authors' 10k warm-up.
-        params: dict[str, Any] = {"policy": "MlpPolicy"}
+        # The paper's configuration, with the authors' 10k warm-up.
+        params: dict[str, Any] = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS}
         n_timesteps = int(timesteps or 1_000_000)
     else:
         params, n_timesteps = sap_hyperparams(env_id, **({} if timesteps is None else {"n_timesteps": timesteps}))
@@ -167,7 +168,7 @@ def returns(args: argparse.Namespace) -> list[str]:
         *provenance(
             f"{args.workers} runs side by side, 1 thread each. Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, "
             "mean of 10 deterministic episodes. "
-            f"HalfCheetah-v4: SAP's defaults, {args.cheetah_steps} steps (10k of them warm-up), "
+            f"HalfCheetah-v4: the paper's configuration, {args.cheetah_steps} steps (10k of them warm-up), "
             f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes."
         ),
         "",
@@ -201,7 +202,7 @@ def returns(args: argparse.Namespace) -> list[str]:
 
 def profile(args: argparse.Namespace) -> list[str]:
     """Where one SAP N=128 step goes: each phase of ``train()`` and of acting, timed on its own."""
-    base: dict[str, Any] = {"policy": "MlpPolicy"}  # SAP's defaults, the paper's configuration
+    base: dict[str, Any] = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS}
     lines = [
         *provenance(
             "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,\n"

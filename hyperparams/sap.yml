@@ -4,17 +4,18 @@
 #   authors - their code and scripts (rllab-snu/soft_action_particle_method)
 #   zoo     - rl-zoo3's sac.yml for the same task (budget, warm-up)
 #   tuned   - a tuning run, with its command
-# SAP's own defaults are the paper's and the authors' values; entries repeat them where the authors
-# ran the task, so that the file reads on its own.
+# SAP's class defaults are the default entry's values below; the paper's and the authors' values are
+# SAP's PAPER_HYPERPARAMS and the Ant-v4 entry. Every entry lists its values in full, so that the file reads
+# on its own and an entry does not change when a class default does.
 # d_min is a Euclidean distance here (paper, eq. 9). The authors compare the squared distance with
 # their min_d, so their min_d 0.3 is d_min sqrt(0.3) = 0.548 and their 0.1 is sqrt(0.1) = 0.316.
 # The authors' "3-layer" Q feeds the action into its second layer; an MLP on (s, a) of 400-300-300 is
 # the network the paper's text and Table I describe. Their "2-layer" Q is matched by 400-300.
 
 # What `--algo sap` uses on a task without an entry, and the base of the entries below that were not tuned
-# on their own task: HalfCheetah-v4's tuned values (the study below), which learn at short budgets. Checked on
-# tasks they were not tuned on: Hopper-v4 and Swimmer-v4 against SAC (benchmarks/results/goal.md). The
-# paper-faithful configuration (SAP's class defaults) is the Ant-v4 entry.
+# on their own task: HalfCheetah-v4's tuned values (the study below), which learn at short budgets. They are
+# SAP's class defaults too. Checked on tasks they were not tuned on: Hopper-v4 and Swimmer-v4 against SAC
+# (benchmarks/results/goal.md). The paper-faithful configuration (SAP's PAPER_HYPERPARAMS) is the Ant-v4 entry.
 default: &short_budget
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
@@ -49,12 +50,18 @@ Pendulum-v1:
   ent_coef: 0.1                     # authors' grid {0.5, 0.1, 0.01}
   d_min: 0.05                       # tuned: 16 means on [-1, 1] are about 0.13 apart
   particle_update_interval: 10      # tuned
+  # The values below were SAP's class defaults (the authors') when this entry was tuned.
+  gamma: 0.99                       # authors
+  particle_learning_rate: !!float 1e-2  # authors
+  sigma_max: 0.1                    # authors
+  n_critics: 1                      # paper
+  resampling: 'random'              # authors
   policy_kwargs: "dict(net_arch=[64, 64])"
 
 # The authors' HalfCheetah settings (their script: N in {128, 64, 16}, min_d 0.3, alpha in {0.5, 0.1, 0.01},
 # 3-layer Q, random resampling, seeds 0-40); they ran Ant with the same grid. N = 128 is the paper's Table I;
 # the paper does not say which alpha of the grid won for it, so this takes the grid's middle. These are SAP's
-# class defaults too: the paper-faithful configuration.
+# PAPER_HYPERPARAMS too: the paper-faithful configuration.
 Ant-v4: &authors_halfcheetah
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
@@ -69,6 +76,7 @@ Ant-v4: &authors_halfcheetah
   d_min: 0.548                      # authors' min_d 0.3
   sigma_max: 0.1                    # authors
   particle_update_interval: 100     # paper and authors
+  n_critics: 1                      # paper and authors
   resampling: 'random'              # authors
   policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper; authors' 3-layer Q
 

@@ -117,7 +117,8 @@ def test_subset_target_is_the_reference_on_the_subset_plus_log_n_over_k():
     with th.no_grad():
         features = model.critic_target.extract_features(data.next_observations, model.critic_target.features_extractor)
         actions, _ = model.particles.sample(target=True, noise=noise)
-        q_values = model.critic_target.q_particles(features, actions[subset])[0]
+        # The soft target takes the minimum over the critics.
+        q_values = model.critic_target.q_particles(features, actions[subset]).min(dim=0).values
         value = 0.3 * th.logsumexp(q_values / 0.3, dim=-1) + 0.3 * math.log(16 / 5)
         expected = data.rewards + (1 - data.dones) * model.gamma * value.unsqueeze(-1)
     th.testing.assert_close(target, expected, rtol=1e-6, atol=1e-6)

@@ -119,13 +119,19 @@ def test_soft_target_uses_the_chosen_particle_set(use_target_particles):
     np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
 
 
+def acting_q(model: SAP, obs: th.Tensor, action: th.Tensor) -> float:
+    """The Q that acting ranks particles by: the mean over the critics."""
+    return float(np.mean([q_concat(model.critic, k, obs, action).item() for k in range(model.n_critics)]))
+
+
 def test_deterministic_predict_is_argmax_q_of_the_means():
     model = make_model()
+    assert model.n_critics == 2
     obs = np.linspace(-2, 2, 11, dtype=np.float32)[:, None]
     actions, _ = model.predict(obs, deterministic=True)
     means = model.particles.means.detach()
     for o, a in zip(obs, actions, strict=True):
-        q = [q_concat(model.critic, 0, th.tensor(o)[None], m[None]).item() for m in means]
+        q = [acting_q(model, th.tensor(o)[None], m[None]) for m in means]
         best = means[int(np.argmax(q))].item()
         # predict() maps the scaled particle back to the env's [-2, 2] bounds.
         assert a[0] == pytest.approx(2.0 * best, rel=1e-6)
@@ -138,7 +144,7 @@ def test_stochastic_predict_samples_the_softmax_policy():
         # Zero stds make every particle a single action, so each action names its particle.
         model.particles.stds.zero_()
     obs = th.tensor([[0.5]])
-    q = th.tensor([q_concat(model.critic, 0, obs, m[None]).item() for m in model.particles.means.detach()])
+    q = th.tensor([acting_q(model, obs, m[None]) for m in model.particles.means.detach()])
     probs = th.softmax(q / 0.05, dim=0).numpy()
     n = 20_000
     actions, _ = model.predict(np.full((n, 1), 0.5, dtype=np.float32), deterministic=False)
@@ -206,7 +212,9 @@ def test_naive_particle_gradient_is_the_plain_q_gradient():
     expected = th.zeros_like(p.means)
     for s in obs:
         actions = (p.means + p.stds * noise).detach().requires_grad_(True)
-        (grad_a,) = th.autograd.grad(sum(q_concat(model.critic, 0, s[None], a[None]) for a in actions).sum(), actions)
+        # The mean over the critics, as in the weighted update.
+        q = sum(q_concat(model.critic, k, s[None], a[None]) for a in actions for k in range(model.n_critics)) / model.n_critics
+        (grad_a,) = th.autograd.grad(q.sum(), actions)
         expected += grad_a
     th.testing.assert_close(p.means.grad, expected, rtol=1e-4, atol=1e-6)
 

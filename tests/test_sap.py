@@ -448,11 +448,16 @@ def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, 
     alpha = model.policy.ent_coef_tensor
     with th.no_grad():
         target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
-        # The soft value of s' from the critic's plain (s, a) forward, one target particle at a time.
+        # The soft value of s' from the critics' plain (s, a) forward, one target particle at a time, each Q the
+        # minimum over the critics.
         particles = model.particles
         actions = th.clamp(particles.target_means + particles.target_stds * noise, -1, 1)
-        q_values = th.stack([model.critic_target(data.next_observations, a.expand(len(rewards), -1))[0] for a in actions])
-        value = alpha * th.logsumexp(q_values.squeeze(-1) / alpha, dim=0)
+        q_values = (
+            th.stack([th.cat(model.critic_target(data.next_observations, a.expand(len(rewards), -1)), dim=1) for a in actions])
+            .min(dim=-1)
+            .values
+        )
+        value = alpha * th.logsumexp(q_values / alpha, dim=0)
     bootstrapped = rewards + model.gamma * value
     # Only a true termination drops the bootstrap term; a time limit keeps it.
     expected = th.where(last & terminate, rewards, bootstrapped)

@@ -17,8 +17,8 @@ def test_policy_kwargs_alone_are_honoured():
 
 def test_arguments_alone_are_honoured_and_defaults_fill_the_rest():
     model = SAP("MlpPolicy", "Pendulum-v1", n_critics=3)
-    assert (model.n_critics, model.n_particles, model.sigma_max) == (3, 128, 0.1)
-    assert len(model.critic.heads) == 3 and model.particles.n_particles == 128
+    assert (model.n_critics, model.n_particles, model.sigma_max) == (3, 8, 0.058)
+    assert len(model.critic.heads) == 3 and model.particles.n_particles == 8
 
 
 def test_both_routes_may_agree():

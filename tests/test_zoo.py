@@ -11,8 +11,8 @@ import optuna
 import pytest
 import yaml
 
-from sb3_sap import SAP
-from sb3_sap.hyperparams import HYPERPARAMS_PATH
+from sb3_sap import PAPER_HYPERPARAMS, SAP
+from sb3_sap.hyperparams import HYPERPARAMS_PATH, load_hyperparams
 from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.zoo import sample_sap_params
 
@@ -140,3 +140,28 @@ def test_sampler_ranges_hold_the_defaults():
     for entry in config.values():
         if "d_min" in entry:
             assert distribution.low <= entry["d_min"] <= distribution.high, entry["d_min"]
+
+
+def assert_built_with(model: SAP, entry: dict) -> None:
+    """Each value of a sap.yml entry is what the model was built with."""
+    for name, value in entry.items():
+        if name in ("n_timesteps", "policy"):
+            continue
+        if name == "policy_kwargs":
+            assert model.policy.net_arch == value["net_arch"], name
+        else:
+            assert getattr(model, name) == value, (name, getattr(model, name), value)
+
+
+def test_default_entry_is_what_sap_builds_without_options():
+    # `SAP("MlpPolicy", env)` and `--algo sap` on a task without an entry are the same configuration.
+    entry = load_hyperparams("default")
+    # The entry names every setting in which the defaults differ from the paper's, so it reads on its own.
+    assert set(PAPER_HYPERPARAMS) <= set(entry), set(PAPER_HYPERPARAMS) - set(entry)
+    assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1), entry)
+
+
+def test_ant_entry_is_the_paper_configuration():
+    entry = load_hyperparams("Ant-v4")
+    assert set(entry) - {"n_timesteps", "policy"} == set(PAPER_HYPERPARAMS)
+    assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1, **PAPER_HYPERPARAMS), entry)

@@ -9,11 +9,12 @@ from sb3_sap.sap.precision import TARGET_PRECISIONS
 
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
-# What the policy is built with, and the value each takes when neither route gives it.
+# What the policy is built with, and the value each takes when neither route gives it (SAP's defaults: see
+# its docstring for where each comes from).
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
-    "n_particles": 128,
-    "sigma_max": 0.1,
-    "n_critics": 1,
+    "n_particles": 8,
+    "sigma_max": 0.058,
+    "n_critics": 2,
     "refine_steps": 0,
     "refine_step_size": 0.1,
 }

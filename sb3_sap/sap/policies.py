@@ -47,8 +47,10 @@ class ActionParticlePolicy(BasePolicy):
     :param observation_space: observation space
     :param action_space: action space (a bounded Box)
     :param lr_schedule: learning rate schedule of the critic
-    :param net_arch: hidden layers of the Q network. Default ``[400, 300, 300]``, the paper's text and
-        Table I (the authors' code uses a 300/400 network with the action entering at the second layer)
+    :param net_arch: hidden layers of the Q network. Default ``[256, 256]``, SAC's, which learns at short budgets
+        and trains several times faster (``benchmarks/results/diagnosis.md``); the paper's text and Table I
+        describe ``[400, 300, 300]`` (the authors' code uses a 300/400 network with the action entering at the
+        second layer)
     :param activation_fn: activation function
     :param features_extractor_class: features extractor to use
     :param features_extractor_kwargs: keyword arguments of the features extractor
@@ -83,11 +85,11 @@ class ActionParticlePolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 1,
-        n_particles: int = 128,
-        sigma_max: float = 0.1,
-        ent_coef: float = 0.1,
-        particle_learning_rate: float = 1e-2,
+        n_critics: int = 2,
+        n_particles: int = 8,
+        sigma_max: float = 0.058,
+        ent_coef: float = 0.073,
+        particle_learning_rate: float = 1.9e-3,
         refine_steps: int = 0,
         refine_step_size: float = 0.1,
     ) -> None:
@@ -102,7 +104,7 @@ class ActionParticlePolicy(BasePolicy):
             # The particles live in [-1, 1]^D, so predict() must rescale to the env's bounds.
             squash_output=True,
         )
-        self.net_arch = [400, 300, 300] if net_arch is None else list(net_arch)
+        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self.n_particles = n_particles

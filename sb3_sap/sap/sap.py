@@ -40,21 +40,30 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     projected back into the action box, and crowded particles are resampled (eq. 9).
 
     Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
-    Defaults follow the paper and the authors' code (rllab-snu/soft_action_particle_method), as noted.
+    The method is the paper's. The defaults are not its settings, which were chosen for 1M steps and train at
+    a fraction of SAC's speed: they are values tuned on HalfCheetah-v4 for short budgets (rl-zoo3's optimizer,
+    ``benchmarks/results/tuning.md``), checked against SAC on Hopper-v4 and Swimmer-v4 too
+    (``benchmarks/results/goal.md``). Each parameter names the authors' value (their code:
+    rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
+    ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``.
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: learning rate of the Q network (authors' code: 1e-4), a float or a schedule
-    :param particle_learning_rate: Adam learning rate of the particle means and stds (authors' code: 1e-2)
+    :param learning_rate: learning rate of the Q network, a float or a schedule (default 1.66e-3, tuned;
+        authors' code: 1e-4)
+    :param particle_learning_rate: Adam learning rate of the particle means and stds (default 1.9e-3, tuned;
+        authors' code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
-    :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning)
+    :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning; default
+        10,000, the authors' and rl-zoo3's for MuJoCo)
     :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian
         instead of its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
         ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
         setting is ``learning_starts=batch_size, warmup_steps=10_000``
-    :param batch_size: minibatch size (authors' code: 100)
-    :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
-    :param gamma: discount factor (authors' code: 0.99)
+    :param batch_size: minibatch size (default 256, tuned, as SAC's; authors' code: 100)
+    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106, tuned;
+        paper and code: 0.001)
+    :param gamma: discount factor (default 0.9995, tuned; authors' code: 0.99)
     :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
     :param action_noise: optional extra action noise; SAP explores through its softmax without it
@@ -62,20 +71,22 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
-    :param n_particles: number of particles N, the paper's N_A (default 128, paper Table I). This and
+    :param n_particles: number of particles N, the paper's N_A (default 8, tuned; paper Table I: 128). This and
         ``sigma_max`` and ``n_critics`` build the policy, so ``policy_kwargs`` may carry them instead; given in
         both places with different values, they raise
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
-        (authors' grid: 0.5, 0.1, 0.01; default 0.1, its middle). ``"auto"`` learns log alpha so that the
+        (default 0.073, tuned; authors' grid: 0.5, 0.1, 0.01). ``"auto"`` learns log alpha so that the
         entropy of the particle softmax tracks ``target_entropy``, as SAC does for its temperature;
         ``"auto_0.1"`` starts it at 0.1 instead of 1.0
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). The authors'
-        code compares the squared distance with its ``min_d``; the default is their HalfCheetah value 0.3
-        in those terms, ``sqrt(0.3) = 0.548``
-    :param sigma_max: upper bound of every particle std in the scaled action space (default 0.1; code: bound / 10)
-    :param particle_update_interval: gradient steps between particle updates, the paper's c (100)
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95,
+        tuned). The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
+        0.3 is ``d_min = sqrt(0.3) = 0.548``
+    :param sigma_max: upper bound of every particle std in the scaled action space (default 0.058, tuned;
+        authors' code: bound / 10, 0.1)
+    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50,
+        tuned; paper and code: 100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
         the "Grad" ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the
         particles and their target copies never change (no gradient step, no resampling, no target
@@ -85,9 +96,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
         (default, as the authors' code does: the target then moves as slowly as the target critic, instead
         of jumping every ``particle_update_interval`` steps) or from the online particles
-    :param n_critics: number of Q networks (default 1, as in the paper; also accepted in ``policy_kwargs``,
-        where SAC and TQC take it); with more than one the soft target takes their minimum, while the particle
-        update and acting use their mean
+    :param n_critics: number of Q networks (default 2, tuned, as SAC's; the paper: 1). Also accepted in
+        ``policy_kwargs``, where SAC and TQC take it. With more than one the soft target takes their minimum,
+        while the particle update and acting use their mean
     :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
         particle's mean make the action per-state (``refinement.refine_actions``). Default 0 (the paper's policy);
         also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
@@ -129,14 +140,14 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self,
         policy: str | type[ActionParticlePolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1e-4,
-        particle_learning_rate: float | Schedule = 1e-2,
+        learning_rate: float | Schedule = 1.66e-3,
+        particle_learning_rate: float | Schedule = 1.9e-3,
         buffer_size: int = 1_000_000,
         learning_starts: int = 10_000,
         warmup_steps: int | None = None,
-        batch_size: int = 100,
-        tau: float = 0.001,
-        gamma: float = 0.99,
+        batch_size: int = 256,
+        tau: float = 0.0106,
+        gamma: float = 0.9995,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
@@ -145,11 +156,11 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         n_particles: int | None = None,
-        ent_coef: float | str = 0.1,
+        ent_coef: float | str = 0.073,
         target_entropy: float | str = "auto",
-        d_min: float = 0.548,
+        d_min: float = 0.95,
         sigma_max: float | None = None,
-        particle_update_interval: int = 100,
+        particle_update_interval: int = 50,
         particle_update: str = "weighted",
         resampling: str = "random",
         use_target_particles: bool = True,
