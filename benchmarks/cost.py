@@ -3,7 +3,7 @@
 Usage: ``python -m benchmarks.cost``. It reads the speed table of ``benchmarks/results/throughput.md``
 (one process, 2 threads, on this machine) and writes ``benchmarks/results/cost.md``. An estimate, not a
 measurement of the runs themselves: HalfCheetah-v4's rates stand in for Swimmer-v4 too, and the Fixed, Grad
-and Grad + Res variants are taken at the rate of SAP's defaults.
+and Grad + Res variants are taken at the rate of the paper's configuration (``PAPER_HYPERPARAMS``, N = 128).
 """
 
 import argparse
@@ -20,10 +20,10 @@ PROTOCOL = (
     ("SAC", TASKS, "SAC"),
     ("TD3", TASKS, "TD3"),
     ("DDPG", TASKS, "DDPG"),
-    ("SAP N=128 defaults", TASKS, "SAP (defaults)"),
-    ("SAP N=128 defaults", 3, "Fixed, Grad, Grad + Res on HalfCheetah-v4"),
-    ("SAP N=64", 1, "SAP N = 64 on HalfCheetah-v4"),
-    ("SAP N=16", 1, "SAP N = 16 on HalfCheetah-v4"),
+    ("SAP paper N=128 (auto", TASKS, "SAP (the paper's configuration)"),
+    ("SAP paper N=128 (auto", 3, "Fixed, Grad, Grad + Res on HalfCheetah-v4"),
+    ("SAP paper N=64", 1, "SAP N = 64 on HalfCheetah-v4"),
+    ("SAP paper N=16", 1, "SAP N = 16 on HalfCheetah-v4"),
 )
 # Machine-hours of a run count as core-hours times this: each measured run used both cores.
 CORES_PER_RUN = 2

@@ -30,15 +30,16 @@ from sb3_sap.hyperparams import load_hyperparams
 RATIO = 0.9
 # The issue's three tasks, and Walker2d-v4: a task that sap.yml's default entry was not tuned on.
 ENVS = ("HalfCheetah-v4", "Hopper-v4", "Swimmer-v4", "Walker2d-v4")
-# The optuna study behind sap.yml's default entry ran on this task alone (benchmarks/tuning.py); on every other
-# task, the entry's values are untuned.
-TUNED_ON = ("HalfCheetah-v4",)
+# The optuna study behind sap.yml's default entry ran on HalfCheetah-v4 alone (benchmarks/tuning.py), and its
+# alpha learned ("auto") was chosen on Swimmer-v4 (benchmarks/results/swimmer.md); on every other task, the
+# entry's values are untuned.
+TUNED_ON = {"HalfCheetah-v4": "tuned on this task", "Swimmer-v4": "default entry, its alpha rule chosen on this task"}
 
 
 def entry_kind(env_id: str) -> str:
     """:return: where SAP's values for the task come from, in words"""
     if env_id in TUNED_ON:
-        return "tuned on this task"
+        return TUNED_ON[env_id]
     if load_hyperparams(env_id) == load_hyperparams("default"):
         return "default entry, not tuned on this task"
     return "its own entry"

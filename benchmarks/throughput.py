@@ -38,7 +38,6 @@ from stable_baselines3.common.base_class import BaseAlgorithm
 from benchmarks.common import RESULTS, provenance, write_results, zoo_hyperparams
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
-from sb3_sap.hyperparams import load_hyperparams
 from sb3_sap.sap.precision import resolve_precision
 
 ENV_ID = "HalfCheetah-v4"
@@ -51,19 +50,17 @@ HEADINGS = {
 
 def sap_variants() -> dict[str, dict[str, Any]]:
     """
-    SAP's defaults (target_precision "auto"), which are also sap.yml's HalfCheetah-v4 entry, with the exact
-    path forced; Swimmer-v4's entry; and the paper's configuration with each speed option forced on it.
+    SAP's defaults (target_precision "auto"), which are also sap.yml's default and HalfCheetah-v4 entry, with
+    the exact path forced and with alpha fixed; and the paper's configuration with each speed option forced on it.
     """
     defaults: dict[str, Any] = {"policy": "MlpPolicy"}
     paper: dict[str, Any] = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS}
     resolved, _ = resolve_precision("auto", th.device("cpu"))
-    swimmer = load_hyperparams("Swimmer-v4")
-    swimmer.pop("n_timesteps")
     return {
         f"SAP defaults (N=8, auto: {resolved})": defaults,
         "SAP defaults, float32": {**defaults, "target_precision": "float32"},
-        # Swimmer-v4's entry learns alpha, which costs one more B x N evaluation per step; timed on this task.
-        "SAP sap.yml Swimmer-v4 values (ent_coef auto)": swimmer,
+        # Learning alpha costs one more B x N evaluation per gradient step; a fixed alpha saves it.
+        "SAP defaults, alpha fixed at 0.073": {**defaults, "ent_coef": 0.073},
         f"SAP paper N=128 (auto: {resolved})": paper,
         "SAP paper N=128 float32": {**paper, "target_precision": "float32"},
         "SAP paper N=128 float32 compile": {**paper, "target_precision": "float32", "compile_target": True},

@@ -26,7 +26,11 @@ default: &short_budget
   tau: 0.0106                       # tuned on HalfCheetah-v4
   gamma: 0.9995                     # tuned on HalfCheetah-v4
   n_particles: 8                    # tuned on HalfCheetah-v4
-  ent_coef: 0.073                   # tuned on HalfCheetah-v4
+  # Learned, as SAC's: the tuned fixed 0.073 scored 0.37x SAC on Swimmer-v4 (its rewards are ten times smaller
+  # than HalfCheetah's), and "auto" 1.69x; on HalfCheetah-v4 and Hopper-v4, at 50k steps over seeds 0, 10, 20,
+  # "auto" gave 3084, 3378, 2151 and 943, 1061, 1018 against 0.073's 2957, 2614, 2746 and 379, 1068, 1337
+  # (benchmarks/results/defaults.md).
+  ent_coef: 'auto'                  # chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
   d_min: 0.95                       # tuned on HalfCheetah-v4
   sigma_max: 0.058                  # tuned on HalfCheetah-v4
   particle_update_interval: 50      # tuned on HalfCheetah-v4
@@ -97,14 +101,13 @@ HalfCheetah-v4:
 Hopper-v4:
   <<: *short_budget
 
-# Swimmer: the default entry with alpha learned (SAP's "auto", as SAC's). At 50k steps over seeds 0, 10, 20:
-# 222, -12, 39 against 43, 15, -4 with the default's fixed 0.073, and 198, 24, -8 with 0.01; SAC 49, 80, 18
-# (benchmarks/results/swimmer.md). Chosen on those same seeds:
+# Swimmer: the default entry. Its alpha learned ("auto") was chosen here: at 50k steps over seeds 0, 10, 20,
+# 222, -12, 39 against 43, 15, -4 with the fixed 0.073 tuned on HalfCheetah, and 198, 24, -8 with 0.01; SAC 49,
+# 80, 18 (benchmarks/results/swimmer.md). Chosen on those same seeds:
 #   python -m benchmarks.run --algos sap --envs Swimmer-v4 --seeds 0 10 20 --budget 50000 --eval-freq 5000
 #     -f benchmarks/results/swimmer/ent_coef-auto -params "ent_coef:'auto'"
 Swimmer-v4:
   <<: *short_budget
-  ent_coef: 'auto'                  # tuned (3 values tried, above)
 
 Walker2d-v4:
   <<: *short_budget

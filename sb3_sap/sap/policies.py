@@ -88,7 +88,7 @@ class ActionParticlePolicy(BasePolicy):
         n_critics: int = 2,
         n_particles: int = 8,
         sigma_max: float = 0.058,
-        ent_coef: float = 0.073,
+        ent_coef: float = 1.0,
         particle_learning_rate: float = 1.9e-3,
         refine_steps: int = 0,
         refine_step_size: float = 0.1,

@@ -42,8 +42,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
     The method is the paper's. The defaults are not its settings, which were chosen for 1M steps and train at
     a fraction of SAC's speed: they are values tuned on HalfCheetah-v4 for short budgets (rl-zoo3's optimizer,
-    ``benchmarks/results/tuning.md``), checked against SAC on Hopper-v4 and Swimmer-v4 too
-    (``benchmarks/results/goal.md``). Each parameter names the authors' value (their code:
+    ``benchmarks/results/tuning.md``), with alpha learned (``ent_coef="auto"``), checked against SAC on
+    Hopper-v4 and Swimmer-v4 too (``benchmarks/results/goal.md``). Each parameter names the authors' value (their code:
     rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
     ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``.
 
@@ -74,10 +74,12 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param n_particles: number of particles N, the paper's N_A (default 8, tuned; paper Table I: 128). This and
         ``sigma_max`` and ``n_critics`` build the policy, so ``policy_kwargs`` may carry them instead; given in
         both places with different values, they raise
-    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, > 0
-        (default 0.073, tuned; authors' grid: 0.5, 0.1, 0.01). ``"auto"`` learns log alpha so that the
-        entropy of the particle softmax tracks ``target_entropy``, as SAC does for its temperature;
-        ``"auto_0.1"`` starts it at 0.1 instead of 1.0
+    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, a float > 0 (fixed),
+        or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of the particle softmax
+        tracks ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead
+        of 1.0. Learned, alpha follows the reward's scale: the tuned fixed 0.073 scored 0.37x SAC on
+        Swimmer-v4, "auto" 1.69x, and "auto" did as well on HalfCheetah-v4 and Hopper-v4
+        (``benchmarks/results/defaults.md``). The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95,
@@ -156,7 +158,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
         n_particles: int | None = None,
-        ent_coef: float | str = 0.073,
+        ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
         d_min: float = 0.95,
         sigma_max: float | None = None,

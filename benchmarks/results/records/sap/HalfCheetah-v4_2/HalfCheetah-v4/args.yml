@@ -12,8 +12,8 @@
   - - folder
     - sap
   - - hyperparams
-    - {}
+    - ent_coef: auto
   - - seed
-    - 10
+    - 0
   - - variant
     - default

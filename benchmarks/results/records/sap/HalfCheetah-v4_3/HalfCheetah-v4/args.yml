@@ -12,7 +12,7 @@
   - - folder
     - sap
   - - hyperparams
-    - {}
+    - ent_coef: auto
   - - seed
     - 20
   - - variant

@@ -4,7 +4,7 @@
   - - d_min
     - 0.95
   - - ent_coef
-    - 0.073
+    - auto
   - - gamma
     - 0.9995
   - - learning_rate
