@@ -10,7 +10,7 @@ import argparse
 import re
 from pathlib import Path
 
-from benchmarks.common import RESULTS, marked, marked_sections, provenance, write_results
+from benchmarks.common import RESULTS, marked, marked_sections, provenance, shown, write_results
 
 STEPS = 1_000_000
 SEEDS = 5
@@ -62,9 +62,9 @@ def main(argv: list[str] | None = None) -> None:
         "# The paper's protocol: an estimate of its cost",
         "",
         *provenance(
-            f"From the speed table of {args.throughput} ({CORES_PER_RUN} threads per run): {STEPS:,} steps, {SEEDS} seeds, "
-            "Swimmer-v4 and HalfCheetah-v4 (HalfCheetah's rates for both). PPO, TRPO, TQC and CrossQ have no measured "
-            "rate and are left out, so the total is a lower bound."
+            f"From the speed table of {shown(args.throughput)} ({CORES_PER_RUN} threads per run): {STEPS:,} steps, "
+            f"{SEEDS} seeds, Swimmer-v4 and HalfCheetah-v4 (HalfCheetah's rates for both). PPO, TRPO, TQC and CrossQ "
+            "have no measured rate and are left out, so the total is a lower bound."
         ),
         "",
         *marked("cost", rows),

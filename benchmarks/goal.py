@@ -120,7 +120,10 @@ def main(argv: list[str] | None = None) -> None:
         f"Records: `{shown(args.folder)}`{sac_records}, runs of {args.budget} steps; final return = the last "
         "evaluation's mean over its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
     )
-    extra += f" SAP's values: sap.yml's entry for the task; its default entry was tuned on {', '.join(TUNED_ON)} alone."
+    extra += (
+        " SAP's values: sap.yml's entry for the task, which is SAP's defaults on these tasks; the defaults were tuned on "
+        "HalfCheetah-v4 alone, and their alpha rule (learned) chosen on Swimmer-v4."
+    )
     lines = [
         *provenance(extra),
         "",
