@@ -298,7 +298,14 @@ def report(log_folder: Path, out: Path, reps: int = 10_000) -> Path:
         lines += ["## Main table", "", *marked("main-table", empty), "", "## Aggregate (rliable)", ""]
         lines += [*marked("aggregate", empty), "", *readme_figures(out, []), ""]
     else:
-        lines += ["## Main table", "", *marked("main-table", [describe(all_runs), "", *table(groups, main_folders, envs)]), ""]
+        # Each record's steps/s is its own run's, made two side by side on a shared VM whose speed changes by up to
+        # 4x between phases: it does not compare algorithms, throughput.py's one-process measurement does.
+        caveat = (
+            "steps/s: each run's own, two runs side by side, at whatever speed this shared VM had then (it changes by "
+            "up to 4x): not a comparison of speeds, which `benchmarks/results/throughput.md` makes in one process."
+        )
+        main = [describe(all_runs), "", *table(groups, main_folders, envs), "", caveat]
+        lines += ["## Main table", "", *marked("main-table", main), ""]
         if variants:
             lines += ["## SAP variants", "", *table(groups, ["sap", *variants], envs), ""]
         lines += ["## Aggregate (rliable)", "", *marked("aggregate", aggregate(groups, envs, out, reps)), ""]

@@ -107,18 +107,25 @@ def test_startup_hook_imports_nothing_heavy():
     assert result.stdout.strip() == "['sb3_sap_zoo_hook']"
 
 
-def test_sampler_ranges_hold_the_defaults():
-    # A search space that excludes the paper's and the authors' values cannot find them again.
+@pytest.mark.parametrize("configuration", ["defaults", "paper"])
+def test_sampler_ranges_hold_the_defaults(configuration):
+    # A search space that excludes the defaults or the paper's and the authors' values cannot find them again.
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     trial = study.ask()
     sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
     defaults = {name: parameter.default for name, parameter in inspect.signature(SAP.__init__).parameters.items()}
     # The policy's settings default to None (given by an argument or policy_kwargs); their values live here.
     defaults.update(POLICY_SETTING_DEFAULTS)
+    if configuration == "paper":
+        defaults.update(PAPER_HYPERPARAMS)
+    # The sampler tunes a fixed alpha: "auto" is a rule, not a value, so the fixed 0.073 that the study behind the
+    # defaults found stands for it.
+    ent_coef = defaults["ent_coef"] if configuration == "paper" else 0.073
+    assert defaults["ent_coef"] == ("auto" if configuration == "defaults" else ent_coef)
     # Each sampled name and the default it should cover, in the sampler's own terms.
     expected = {
         "d_min": defaults["d_min"],
-        "ent_coef": defaults["ent_coef"],
+        "ent_coef": ent_coef,
         "sigma_max": defaults["sigma_max"],
         "learning_rate": defaults["learning_rate"],
         "particle_learning_rate": defaults["particle_learning_rate"],
