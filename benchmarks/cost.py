@@ -3,7 +3,8 @@
 Usage: ``python -m benchmarks.cost``. It reads the speed table of ``benchmarks/results/throughput.md``
 (one process, 2 threads, on this machine) and writes ``benchmarks/results/cost.md``. An estimate, not a
 measurement of the runs themselves: HalfCheetah-v4's rates stand in for Swimmer-v4 too, and the Fixed, Grad
-and Grad + Res variants are taken at the rate of the paper's configuration (``PAPER_HYPERPARAMS``, N = 128).
+and Grad + Res variants are taken at the rate of SAP's defaults, on which they are built. The N = 16, 64 and 128
+variants of Fig. 3a/b, built on the same entry, have no measured rate and are left out, as PPO, TRPO, TQC and CrossQ are.
 """
 
 import argparse
@@ -20,10 +21,9 @@ PROTOCOL = (
     ("SAC", TASKS, "SAC"),
     ("TD3", TASKS, "TD3"),
     ("DDPG", TASKS, "DDPG"),
-    ("SAP paper N=128 (auto", TASKS, "SAP (the paper's configuration)"),
-    ("SAP paper N=128 (auto", 3, "Fixed, Grad, Grad + Res on HalfCheetah-v4"),
-    ("SAP paper N=64", 1, "SAP N = 64 on HalfCheetah-v4"),
-    ("SAP paper N=16", 1, "SAP N = 16 on HalfCheetah-v4"),
+    # SAP takes sap.yml, whose entries for both tasks are SAP's defaults; the variants are built on them.
+    ("SAP defaults (", TASKS, "SAP (sap.yml: its defaults)"),
+    ("SAP defaults (", 3, "Fixed, Grad, Grad + Res on HalfCheetah-v4"),
 )
 # Machine-hours of a run count as core-hours times this: each measured run used both cores.
 CORES_PER_RUN = 2
@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> None:
         *provenance(
             f"From the speed table of {shown(args.throughput)} ({CORES_PER_RUN} threads per run): {STEPS:,} steps, "
             f"{SEEDS} seeds, Swimmer-v4 and HalfCheetah-v4 (HalfCheetah's rates for both). PPO, TRPO, TQC and CrossQ "
-            "have no measured rate and are left out, so the total is a lower bound."
+            "and SAP's N = 16, 64 and 128 variants have no measured rate and are left out, so the total is a lower bound."
         ),
         "",
         *marked("cost", rows),

@@ -1,9 +1,9 @@
 """Size and one-observation latency of SAP's exported policy next to SB3 SAC's exported actor (HalfCheetah-v4).
 
 Usage: ``python -m benchmarks.export [--out benchmarks/results/export.md]``
-Both networks are exported at their HalfCheetah-v4 sizes (SAP: its defaults, the paper's N = 128 and 400-300-300 Q; SAC:
-SB3's default 256-256 actor); weights are as initialised, which changes neither size nor speed. Latency
-is the median of 2,000 calls on one observation after 100 warm-up calls, onnxruntime with one thread and
+Both networks are exported at their HalfCheetah-v4 sizes (SAP: the paper's configuration, ``PAPER_HYPERPARAMS``: N = 128
+and a 400-300-300 Q; SAC: SB3's default 256-256 actor); weights are as initialised, which changes neither size nor speed.
+Latency is the median of 2,000 calls on one observation after 100 warm-up calls, onnxruntime with one thread and
 TorchScript with one thread.
 """
 

@@ -121,8 +121,9 @@ def main(argv: list[str] | None = None) -> None:
         "evaluation's mean over its deterministic episodes; `learning_starts` capped at a tenth of the budget for both."
     )
     extra += (
-        " SAP's values: sap.yml's entry for the task, which is SAP's defaults on these tasks; the defaults were tuned on "
-        "HalfCheetah-v4 alone, and their alpha rule (learned) chosen on Swimmer-v4."
+        " SAP's values: sap.yml's entry for the task, with the command's -params if any (the column says which). The "
+        "entries of these tasks are SAP's defaults, tuned on HalfCheetah-v4 alone, with their alpha rule (learned) "
+        "chosen on Swimmer-v4."
     )
     lines = [
         *provenance(extra),

@@ -13,6 +13,7 @@ import pandas as pd
 
 from benchmarks.run import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
 from benchmarks.training import RECORD
+from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 
 # Normalisation: (score - random) / (reference - random). rl-zoo3 has none for MuJoCo, so the reference is
 # SB3's SAC in rl-zoo3's own benchmark table (rl-baselines3-zoo, benchmark.md: 1M steps on the v3 MuJoCo
@@ -121,8 +122,8 @@ def diagnostics_curve(runs: list[Run], key: str) -> tuple[np.ndarray, np.ndarray
 
 
 def n_particles(run: Run) -> int:
-    """:return: the run's number of particles (SAP's default when its config does not set it)"""
-    return int(run.record.get("config", {}).get("n_particles", 128))
+    """:return: the run's number of particles (SAP's default where its config does not set it: no committed record)"""
+    return int(run.record.get("config", {}).get("n_particles", POLICY_SETTING_DEFAULTS["n_particles"]))
 
 
 def reference(env_id: str) -> tuple[float, str] | None:

@@ -25,7 +25,9 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
     """
     Optuna sampler for SAP: the entropy coefficient, the particle set (``n_particles``, ``d_min``,
     ``sigma_max``, ``particle_update_interval``), both learning rates, ``batch_size``, ``tau``, ``gamma``,
-    the Q network size and the number of critics. The ranges bracket the paper's and the authors' values.
+    the Q network size and the number of critics. The ranges bracket SAP's defaults (alpha aside: the sampler tunes
+    a fixed alpha, and the defaults learn it) and the paper's and the authors' values (the authors' batch of 100
+    aside: batches are powers of two).
 
     :param trial: the optuna trial
     :param n_actions: action dimension (unused, part of rl-zoo3's sampler signature)

@@ -124,9 +124,9 @@ def acting_q(model: SAP, obs: th.Tensor, action: th.Tensor) -> float:
     return float(np.mean([q_concat(model.critic, k, obs, action).item() for k in range(model.n_critics)]))
 
 
-def test_deterministic_predict_is_argmax_q_of_the_means():
-    model = make_model()
-    assert model.n_critics == 2
+@pytest.mark.parametrize("n_critics", [1, 2])
+def test_deterministic_predict_is_argmax_q_of_the_means(n_critics):
+    model = make_model(n_critics=n_critics)
     obs = np.linspace(-2, 2, 11, dtype=np.float32)[:, None]
     actions, _ = model.predict(obs, deterministic=True)
     means = model.particles.means.detach()
@@ -137,8 +137,9 @@ def test_deterministic_predict_is_argmax_q_of_the_means():
         assert a[0] == pytest.approx(2.0 * best, rel=1e-6)
 
 
-def test_stochastic_predict_samples_the_softmax_policy():
-    model = make_model(n_particles=4, ent_coef=0.05)
+@pytest.mark.parametrize("n_critics", [1, 2])
+def test_stochastic_predict_samples_the_softmax_policy(n_critics):
+    model = make_model(n_particles=4, ent_coef=0.05, n_critics=n_critics)
     with th.no_grad():
         model.particles.means.copy_(th.tensor([[-0.9], [-0.3], [0.2], [0.8]]))
         # Zero stds make every particle a single action, so each action names its particle.
@@ -199,8 +200,9 @@ def test_weighted_particle_gradient_is_eq_7_and_8(n_critics):
     th.testing.assert_close(p.stds.grad, stds.grad, rtol=1e-4, atol=1e-6)
 
 
-def test_naive_particle_gradient_is_the_plain_q_gradient():
-    model = make_model(particle_update="naive", n_particles=5)
+@pytest.mark.parametrize("n_critics", [1, 2])
+def test_naive_particle_gradient_is_the_plain_q_gradient(n_critics):
+    model = make_model(particle_update="naive", n_particles=5, n_critics=n_critics)
     model.learn(30)
     obs = model.replay_buffer.sample(4).observations
     p = model.particles

@@ -14,7 +14,7 @@ import yaml
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.hyperparams import HYPERPARAMS_PATH, load_hyperparams
 from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
-from sb3_sap.zoo import sample_sap_params
+from sb3_sap.zoo import NET_ARCH, sample_sap_params
 
 pytest.importorskip("rl_zoo3")
 
@@ -118,14 +118,15 @@ def test_sampler_ranges_hold_the_defaults(configuration):
     defaults.update(POLICY_SETTING_DEFAULTS)
     if configuration == "paper":
         defaults.update(PAPER_HYPERPARAMS)
-    # The sampler tunes a fixed alpha: "auto" is a rule, not a value, so the fixed 0.073 that the study behind the
-    # defaults found stands for it.
-    ent_coef = defaults["ent_coef"] if configuration == "paper" else 0.073
-    assert defaults["ent_coef"] == ("auto" if configuration == "defaults" else ent_coef)
+    if configuration == "defaults":
+        # The sampler tunes a fixed alpha: "auto" is a rule, not a value, so the fixed 0.073 that the study behind the
+        # defaults found stands for it.
+        assert defaults["ent_coef"] == "auto"
+        defaults["ent_coef"] = 0.073
     # Each sampled name and the default it should cover, in the sampler's own terms.
     expected = {
         "d_min": defaults["d_min"],
-        "ent_coef": ent_coef,
+        "ent_coef": defaults["ent_coef"],
         "sigma_max": defaults["sigma_max"],
         "learning_rate": defaults["learning_rate"],
         "particle_learning_rate": defaults["particle_learning_rate"],
@@ -135,12 +136,18 @@ def test_sampler_ranges_hold_the_defaults(configuration):
         "particle_update_interval": defaults["particle_update_interval"],
         "n_critics": defaults["n_critics"],
     }
+    if configuration == "defaults":
+        # Batches are powers of two, so the authors' 100 is not among them.
+        expected["batch_size_pow"] = math.log2(defaults["batch_size"])
     for name, value in expected.items():
         distribution = trial.distributions[name]
         if isinstance(distribution, optuna.distributions.CategoricalDistribution):
             assert value in distribution.choices, (name, value, distribution)
         else:
             assert distribution.low <= value <= distribution.high, (name, value, distribution)
+    net_arch = PAPER_HYPERPARAMS["policy_kwargs"]["net_arch"] if configuration == "paper" else [256, 256]
+    assert net_arch in NET_ARCH.values()
+    assert SAP("MlpPolicy", "Pendulum-v1", buffer_size=1).policy.net_arch == [256, 256]
     # The values that sap.yml ships for the authors' tasks and for Pendulum-v1 too.
     config = yaml.safe_load(HYPERPARAMS_PATH.read_text())
     distribution = trial.distributions["d_min"]
