@@ -61,7 +61,8 @@ def main(argv: list[str] | None = None) -> None:
             verdict = ""
             if name == "auto" and "float32" in results:
                 _, (_, mean32, std32, _) = results["float32"]
-                verdict = "yes" if abs(mean - mean32) <= std32 else f"no (by {abs(mean - mean32) - std32:.0f})"
+                side = "above" if mean > mean32 else "below"
+                verdict = "yes" if abs(mean - mean32) <= std32 else f"no: {abs(mean - mean32) - std32:.0f} {side} it"
             seeds = ", ".join(f"{run.record['seed']}: {final:.0f}" for run, final in zip(runs, finals, strict=True))
             table.append(
                 f"| {env_id} | {n_particles(runs[0])} | {name} | {seeds} | {mean:.0f} | {std:.0f} | {speed:.1f} | {verdict} |"

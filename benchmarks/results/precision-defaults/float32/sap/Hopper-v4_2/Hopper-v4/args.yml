@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - algo
+    - sap
+  - - budget
+    - 50000
+  - - env_id
+    - Hopper-v4
+  - - eval_episodes
+    - 10
+  - - eval_freq
+    - 5000
+  - - folder
+    - sap
+  - - hyperparams
+    - target_precision: float32
+  - - seed
+    - 10
+  - - variant
+    - default
