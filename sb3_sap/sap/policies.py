@@ -15,6 +15,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
@@ -85,13 +86,13 @@ class ActionParticlePolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = 2,
-        n_particles: int = 8,
-        sigma_max: float = 0.058,
+        n_critics: int = POLICY_SETTING_DEFAULTS["n_critics"],
+        n_particles: int = POLICY_SETTING_DEFAULTS["n_particles"],
+        sigma_max: float = POLICY_SETTING_DEFAULTS["sigma_max"],
         ent_coef: float = 1.0,
         particle_learning_rate: float = 1.9e-3,
-        refine_steps: int = 0,
-        refine_step_size: float = 0.1,
+        refine_steps: int = POLICY_SETTING_DEFAULTS["refine_steps"],
+        refine_step_size: float = POLICY_SETTING_DEFAULTS["refine_step_size"],
     ) -> None:
         super().__init__(
             observation_space,
