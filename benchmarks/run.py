@@ -15,6 +15,7 @@ import inspect
 import json
 import multiprocessing
 import os
+import signal
 import sys
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -136,13 +137,22 @@ def local_pool(specs: list[RunSpec], command: str, workers: int) -> Iterator[tup
     """Run ``specs`` in a process pool, yielding each result as it comes."""
     # spawn: a forked child would inherit torch's thread pool and the parent's state.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context) as pool:
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context)
+    try:
         futures = {pool.submit(execute, spec, command): spec for spec in specs}
         for future in as_completed(futures):
             try:
                 yield futures[future], future.result()
             except Exception as error:  # the worker process itself died
                 yield futures[future], {"status": "crashed", "error": repr(error), "log_tail": ""}
+    except BaseException:
+        # A grid that is stopped (Ctrl-C, SIGTERM, an error here) stops its runs: the pool's shutdown alone
+        # would let each worker train to the end of its run.
+        for process in multiprocessing.active_children():
+            process.terminate()
+        raise
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def ray_tasks(specs: list[RunSpec], command: str, address: str, workers: int) -> Iterator[tuple[RunSpec, dict[str, Any]]]:
@@ -262,7 +272,12 @@ def main(argv: list[str] | None = None) -> Summary:
     """
     args = parser().parse_args(argv)
     specs = build_grid(args)
-    summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line())
+    # SIGTERM (a job scheduler's stop, ``kill``) unwinds like Ctrl-C, so that the pool stops its runs.
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line())
+    finally:
+        signal.signal(signal.SIGTERM, previous)
     print(
         f"{len(summary.finished)} finished, {len(summary.skipped)} skipped, {len(summary.conflicts)} conflicts, "
         f"{len(summary.crashed)} crashed"

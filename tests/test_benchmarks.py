@@ -111,6 +111,48 @@ def test_a_crash_is_reported_and_the_grid_goes_on(tiny_grid):
     assert 5 not in {json.loads(path.read_text())["seed"] for path in folder.glob("sap/*/record.json")}
 
 
+def children(pid: int) -> set[int]:
+    """:return: the processes ``pid`` started (Linux's /proc)"""
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return {int(child) for child in path.read_text().split()} if path.exists() else set()
+
+
+def alive(pid: int) -> bool:
+    status = Path(f"/proc/{pid}/status")
+    return status.exists() and "State:\tZ" not in status.read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads Linux's /proc")
+def test_a_stopped_grid_stops_its_runs(tmp_path):
+    import signal
+    import time
+
+    # Two runs far longer than the test; SIGTERM to the grid's process alone, as a job scheduler sends it.
+    command = [sys.executable, "-m", "benchmarks.run", "--algos", "sac", "--envs", ENV, "--seeds", "0", "1"]
+    command += ["--budget", "1000000", "--workers", "2", "-f", str(tmp_path)]
+    grid = subprocess.Popen(command, env=subprocess_env(), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers: set[int] = set()
+    try:
+        deadline = time.monotonic() + 120
+        while len(workers) < 2 and time.monotonic() < deadline:
+            time.sleep(0.5)
+            workers = {pid for pid in children(grid.pid) if "spawn_main" in Path(f"/proc/{pid}/cmdline").read_text()}
+        assert len(workers) == 2, "the pool's workers did not start"
+        time.sleep(5)  # into their runs
+        grid.send_signal(signal.SIGTERM)
+        assert grid.wait(timeout=60) == 128 + signal.SIGTERM
+        deadline = time.monotonic() + 30
+        while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.5)
+        assert not any(alive(pid) for pid in workers), "the runs went on after the grid was stopped"
+    finally:
+        grid.kill()
+        for pid in workers:
+            if alive(pid):
+                os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.slow
 def test_tiny_grid_through_ray_matches_the_local_pool(tiny_grid, tmp_path):
     pytest.importorskip("ray")
