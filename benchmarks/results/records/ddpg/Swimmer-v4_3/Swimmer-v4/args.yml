@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - algo
+    - ddpg
+  - - budget
+    - 50000
+  - - env_id
+    - Swimmer-v4
+  - - eval_episodes
+    - 10
+  - - eval_freq
+    - 5000
+  - - folder
+    - ddpg
+  - - hyperparams
+    - {}
+  - - seed
+    - 20
+  - - variant
+    - default
