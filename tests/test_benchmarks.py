@@ -259,15 +259,37 @@ def test_cost_estimate_follows_the_measured_speeds(tmp_path):
     from benchmarks import cost
     from benchmarks.common import marked_sections
 
-    cost.main(["--out", str(tmp_path / "cost.md")])
-    committed = marked_sections((ROOT / "benchmarks" / "results" / "cost.md").read_text())["cost"]
-    assert marked_sections((tmp_path / "cost.md").read_text())["cost"] == committed, (
-        "benchmarks/results/cost.md is behind throughput.md: run python -m benchmarks.cost"
+    committed_file = ROOT / "benchmarks" / "results" / "cost.md"
+    cost.main(["--rates", str(committed_file), "--out", str(tmp_path / "cost.md")])
+    committed = marked_sections(committed_file.read_text())["cost"]
+    fresh = marked_sections((tmp_path / "cost.md").read_text())["cost"]
+    # The first line names the command that wrote the section: pytest's here.
+    assert fresh.split("\n", 1)[1] == committed.split("\n", 1)[1], (
+        "benchmarks/results/cost.md's cost section is behind its rates: run python -m benchmarks.cost"
     )
-    # 1M steps at SAC's measured rate, both tasks, five seeds, two cores a run.
-    table = cost.speeds(ROOT / "benchmarks" / "results" / "throughput.md")
-    sac_row = next(line for line in committed.splitlines() if line.startswith("| SAC |"))
-    assert sac_row.endswith(f"| {1e6 / table['SAC'] / 3600 * 2 * 5 * 2:.0f} |")
+    # 1M steps at SAC's measured rate, both tasks, five seeds, one core a run.
+    rates = cost.measured_rates(committed_file)
+    sac_row = next(line for line in committed.splitlines() if line.startswith("| sac "))
+    assert sac_row.endswith(f"| {1e6 / rates['sac'] / 3600 * 2 * 5:,.0f} |")
+    # Every kind of run the protocol makes has a measured rate.
+    assert set(rates) == set(cost.run_kinds())
+
+
+@pytest.mark.slow
+def test_cost_measures_off_policy_on_policy_and_variant_runs(tmp_path):
+    from benchmarks import cost
+
+    out = tmp_path / "cost.md"
+    only = ["sac", "ppo", "sap-n16"]
+    tiny = ["--rounds", "1", "--seconds", "0.01", "--learning-starts", "100"]
+    cost.main(["measure", "--only", *only, *tiny, "--out", str(out)])
+    rates = cost.measured_rates(out)
+    assert list(rates) == only and all(rate > 0 for rate in rates.values())
+    assert "| sap-n16 | n_particles=16 |" in out.read_text()
+    cost.main(["--out", str(out)])
+    text = out.read_text()
+    assert "| ppo (both tasks) |" in text and "| sap-n16 (HalfCheetah-v4) |" in text
+    assert "left out of the total: sap, td3" in text
 
 
 def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
