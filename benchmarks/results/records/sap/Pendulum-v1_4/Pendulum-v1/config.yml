@@ -1,0 +1,33 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - d_min
+    - 0.05
+  - - ent_coef
+    - 0.1
+  - - gamma
+    - 0.99
+  - - learning_rate
+    - 0.001
+  - - learning_starts
+    - 1000
+  - - n_critics
+    - 1
+  - - n_particles
+    - 16
+  - - n_timesteps
+    - 10000
+  - - particle_learning_rate
+    - 0.01
+  - - particle_update_interval
+    - 10
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[64, 64])
+  - - resampling
+    - random
+  - - sigma_max
+    - 0.1
+  - - tau
+    - 0.01
