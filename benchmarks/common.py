@@ -5,14 +5,17 @@ import platform
 import re
 import shlex
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch as th
 import yaml
 
 from sb3_sap.hyperparams import parse_policy_kwargs
+
+Model = TypeVar("Model")
 
 RESULTS = Path(__file__).resolve().parent / "results"
 
@@ -133,3 +136,20 @@ def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
         # HalfCheetah's action space has 6 dimensions.
         params["action_noise"] = NormalActionNoise(np.zeros(6), noise_std * np.ones(6))
     return {"policy": policy, **params}
+
+
+def timed_rounds(models: dict[str, Model], rounds: int, timer: Callable[[Model], float]) -> dict[str, list[float]]:
+    """
+    Time every model once per round, in turn, so that a slow phase of the machine falls on all of them.
+
+    :param models: the models, by name
+    :param rounds: how many rounds
+    :param timer: one timed measurement of a model (steps/s)
+    :return: each model's measurements, one per round
+    """
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for round_index in range(rounds):
+        for name, model in models.items():
+            rates[name].append(timer(model))
+        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+    return rates

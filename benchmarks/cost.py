@@ -29,7 +29,7 @@ import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 
-from benchmarks.common import RESULTS, command_line, marked_sections, provenance, shown, write_results
+from benchmarks.common import RESULTS, command_line, marked_sections, provenance, shown, timed_rounds, write_results
 from benchmarks.run import variant_spec
 from benchmarks.training import RunSpec, zoo_manager
 
@@ -99,11 +99,7 @@ def measure(args: argparse.Namespace) -> list[str]:
             warm_up = args.learning_starts if isinstance(models[name], OffPolicyAlgorithm) else 0
             models[name].learn(warm_up + slice_steps(models[name]))
             print(f"warmed up {name}", flush=True)
-        rates: dict[str, list[float]] = {name: [] for name in models}
-        for round_index in range(args.rounds):
-            for name, model in models.items():
-                rates[name].append(timed_rate(model, args.seconds))
-            print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+        rates = timed_rounds(models, args.rounds, lambda model: timed_rate(model, args.seconds))
     reference = statistics.median(rates["sac"]) if "sac" in rates else None
     lines = [
         *provenance(

@@ -35,7 +35,7 @@ import torch as th
 from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
-from benchmarks.common import RESULTS, provenance, write_results, zoo_hyperparams
+from benchmarks.common import RESULTS, provenance, timed_rounds, write_results, zoo_hyperparams
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
 from sb3_sap.sap.precision import resolve_precision
@@ -135,11 +135,7 @@ def speed(args: argparse.Namespace) -> list[str]:
     for name, model in models.items():
         model.learn(args.learning_starts + 50)  # past learning_starts, and compiled
         print(f"warmed up {name}", flush=True)
-    rates: dict[str, list[float]] = {name: [] for name in models}
-    for round_index in range(args.rounds):
-        for name, model in models.items():
-            rates[name].append(time_training(model, args.steps))
-        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+    rates = timed_rounds(models, args.rounds, lambda model: time_training(model, args.steps))
 
     sac = statistics.median(rates["SAC"])
     lines = [
