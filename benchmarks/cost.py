@@ -132,7 +132,8 @@ def measured_rates(path: Path) -> dict[str, float]:
 
 
 def price(args: argparse.Namespace) -> list[str]:
-    rates = measured_rates(args.rates or args.out)
+    source = args.rates or args.out
+    rates = measured_rates(source)
     rows = ["| runs | steps/s | hours per run | runs (tasks x seeds) | core-hours |", "|---|---|---|---|---|"]
     total = 0.0
     missing = []
@@ -150,7 +151,7 @@ def price(args: argparse.Namespace) -> list[str]:
     return [
         # Arithmetic on the rates: the machine that measured them is the one the rates section names.
         f"Command: `{command_line()}`  ",
-        f"From the cost-rates section of {shown(args.rates or args.out)} ({CORES_PER_RUN} core per run): "
+        f"From the cost-rates section of {shown(source)} ({CORES_PER_RUN} core per run): "
         f"{STEPS:,} steps, {SEEDS} seeds, "
         f"Swimmer-v4 and HalfCheetah-v4 for every algorithm (HalfCheetah's rates for both), HalfCheetah-v4 for the "
         f"variants. Evaluation time is not counted.{left_out}",
