@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - algo
+    - td3
+  - - budget
+    - null
+  - - env_id
+    - Pendulum-v1
+  - - eval_episodes
+    - 10
+  - - eval_freq
+    - 2000
+  - - folder
+    - td3
+  - - hyperparams
+    - {}
+  - - seed
+    - 40
+  - - variant
+    - default
