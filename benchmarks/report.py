@@ -51,9 +51,13 @@ def describe(runs: list[Run]) -> str:
     seeds = sorted({run.record["seed"] for run in runs})
     machines = sorted({run.record["machine"] for run in runs})
     commands = sorted({run.record["command"] for run in runs})
+    # Pendulum-v1 is evaluated more often than the MuJoCo tasks, so one caption can cover several settings.
+    eval_freqs = sorted({run.record["eval_freq"] for run in runs})
+    eval_episodes = sorted({run.record["eval_episodes"] for run in runs})
     return (
         f"Budget: {', '.join(f'{s:,}' for s in steps) or '-'} steps; seeds {seeds}; "
-        f"evaluation every {runs[0].record['eval_freq']:,} steps, {runs[0].record['eval_episodes']} episodes.  \n"
+        f"evaluation every {' or '.join(f'{f:,}' for f in eval_freqs)} steps, "
+        f"{' or '.join(str(e) for e in eval_episodes)} episodes.  \n"
         f"Machine: {'; '.join(machines)} (1 thread per run).  \nRuns made by: " + "; ".join(f"`{c}`" for c in commands)
     )
 

@@ -16,6 +16,7 @@ import pytest
 from filelock import FileLock
 
 from benchmarks import params, readme, report, run
+from benchmarks.records import Run
 from benchmarks.training import RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -207,6 +208,16 @@ def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
 def test_report_without_records(tmp_path):
     text = report.main(["-f", str(tmp_path / "none"), "--out", str(tmp_path)]).read_text()
     assert "Missing: no finished runs" in text and "Missing from the short protocol" in text
+
+
+def test_a_caption_names_every_evaluation_setting():
+    def one_run(eval_freq: int, seed: int) -> Run:
+        record = {"n_timesteps": 1000, "seed": seed, "eval_freq": eval_freq, "eval_episodes": 10}
+        record |= {"machine": "m", "command": "c"}
+        return Run(Path("."), record, np.array([1000]), np.array([0.0]))
+
+    caption = report.describe([one_run(5000, 0), one_run(2000, 10)])
+    assert "seeds [0, 10]; evaluation every 2,000 or 5,000 steps, 10 episodes." in caption
 
 
 def test_variants_map_to_folders():
