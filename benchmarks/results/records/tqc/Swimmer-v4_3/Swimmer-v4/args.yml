@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - algo
+    - tqc
+  - - budget
+    - 50000
+  - - env_id
+    - Swimmer-v4
+  - - eval_episodes
+    - 10
+  - - eval_freq
+    - 5000
+  - - folder
+    - tqc
+  - - hyperparams
+    - {}
+  - - seed
+    - 20
+  - - variant
+    - default
