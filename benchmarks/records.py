@@ -39,6 +39,7 @@ LABELS = {
     "sap-grad-res": "Grad + Res",
     "sap-weighted-res": "SAP (weighted + random res.)",
     "random": "random policy",
+    "crossq": "CrossQ",
 }
 
 
