@@ -81,10 +81,11 @@ def slice_steps(model: BaseAlgorithm) -> int:
 
 def timed_rate(model: BaseAlgorithm, seconds: float) -> float:
     """:return: steps/s over whole slices, for at least ``seconds``"""
+    per_slice = slice_steps(model)
     steps, start = 0, time.perf_counter()
     while True:
-        model.learn(slice_steps(model), reset_num_timesteps=False)
-        steps += slice_steps(model)
+        model.learn(per_slice, reset_num_timesteps=False)
+        steps += per_slice
         elapsed = time.perf_counter() - start
         if elapsed >= seconds:
             return steps / elapsed
