@@ -100,15 +100,22 @@ def save_figure(fig: plt.Figure, path: Path, runs: list[Run], shade: str = "± 1
     plt.close(fig)
 
 
-def plot_curves(ax: plt.Axes, groups: Groups, folders: list[str], env_id: str) -> list[Run]:
-    """Each folder's evaluation return over training: mean over seeds, shaded ± one std."""
+def plot_curves(
+    ax: plt.Axes, groups: Groups, folders: list[str], env_id: str, labels: dict[str, str] | None = None
+) -> list[Run]:
+    """
+    Each folder's evaluation return over training: mean over seeds, shaded ± one std.
+
+    :param labels: legend names that replace ``records.label``'s for some folders
+    """
+    labels = labels or {}
     used = []
     for folder in dict.fromkeys(folders):
         runs = groups.get((folder, env_id))
         if not runs:
             continue
         steps, mean, std = curve(runs)
-        ax.plot(steps, mean, label=f"{label(folder)} ({len(runs)})")
+        ax.plot(steps, mean, label=f"{labels.get(folder, label(folder))} ({len(runs)})")
         ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
         used += runs
     ax.set_xlabel("environment steps")
@@ -119,9 +126,11 @@ def plot_curves(ax: plt.Axes, groups: Groups, folders: list[str], env_id: str) -
     return used
 
 
-def curves_figure(groups: Groups, folders: list[str], env_id: str, path: Path, title: str = "") -> list[Run]:
+def curves_figure(
+    groups: Groups, folders: list[str], env_id: str, path: Path, title: str = "", labels: dict[str, str] | None = None
+) -> list[Run]:
     fig, ax = plt.subplots(figsize=(6, 4))
-    runs = plot_curves(ax, groups, folders, env_id)
+    runs = plot_curves(ax, groups, folders, env_id, labels)
     ax.set_title(f"{title}: {env_id}")
     if runs:
         save_figure(fig, path, runs)
@@ -240,13 +249,16 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
     for env_id in variant_envs:
         ablation = [variant_spec(env_id, variant)[0] for variant in ABLATION]
         counts = [variant_spec(env_id, variant)[0] for variant in PARTICLE_COUNTS]
-        draw = partial(curves_figure, groups, ablation, env_id, title="Ablation")
-        add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
-        draw = partial(curves_figure, groups, counts, env_id, title="Number of particles")
-        add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
         # Not the authors' settings: at a short budget those barely learn (benchmarks/results/diagnosis.md), and a
         # user's run starts from the entry.
         entry = entry_values(env_id)
+        draw = partial(curves_figure, groups, ablation, env_id, title="Ablation")
+        add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
+        # The entry's own N beside the paper's three counts shows the trend from the default, once there is one.
+        shown_counts = [*counts, "sap"] if any(groups.get((folder, env_id)) for folder in counts) else counts
+        entry_label = {"sap": f"SAP N={entry.get('n_particles')} (sap.yml)"}
+        draw = partial(curves_figure, groups, shown_counts, env_id, title="Number of particles", labels=entry_label)
+        add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
         lines += [
             f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry "
             f'(N = {entry.get("n_particles")}, resampling {entry.get("resampling")!r}), so "sap" is the entry itself.',

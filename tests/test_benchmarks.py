@@ -220,6 +220,30 @@ def test_a_caption_names_every_evaluation_setting():
     assert "seeds [0, 10]; evaluation every 2,000 or 5,000 steps, 10 episodes." in caption
 
 
+def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch):
+    def one_run(seed: int) -> Run:
+        record = {"n_timesteps": 2000, "seed": seed, "eval_freq": 1000, "eval_episodes": 10, "machine": "m", "command": "c"}
+        record["config"] = {}
+        return Run(tmp_path / str(seed), record, np.array([1000, 2000]), np.array([0.0, 1.0]))
+
+    legends: dict[str, list[str]] = {}
+
+    def keep_legend(fig, path, runs, shade=""):
+        legends[path.stem] = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
+
+    monkeypatch.setattr(report, "save_figure", keep_legend)
+    cheetah = "HalfCheetah-v4"
+    groups = {("sap", cheetah): [one_run(0)]}
+    text = "\n".join(report.figures(groups, [cheetah], tmp_path))
+    # The default alone is no Fig. 3a/b.
+    assert f"Missing: no records of SAP with N = 16, 64, 128 on {cheetah}" in text
+    assert f"fig3ab_{cheetah}" not in legends
+    groups[("sap-n16", cheetah)] = [one_run(10), one_run(20)]
+    report.figures(groups, [cheetah], tmp_path)
+    n_particles = run.entry_values(cheetah)["n_particles"]
+    assert legends[f"fig3ab_{cheetah}"] == ["SAP N=16 (2)", f"SAP N={n_particles} (sap.yml) (1)"]
+
+
 def test_variants_map_to_folders():
     assert run.variant_spec("HalfCheetah-v4", "fixed") == ("sap-fixed", {"particle_update": "none", "resampling": "none"})
     assert run.variant_spec("HalfCheetah-v4", "grad+res") == (
