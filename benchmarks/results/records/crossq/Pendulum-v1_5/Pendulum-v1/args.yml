@@ -1,0 +1,19 @@
+!!python/object/apply:collections.OrderedDict
+- - - algo
+    - crossq
+  - - budget
+    - null
+  - - env_id
+    - Pendulum-v1
+  - - eval_episodes
+    - 10
+  - - eval_freq
+    - 2000
+  - - folder
+    - crossq
+  - - hyperparams
+    - {}
+  - - seed
+    - 40
+  - - variant
+    - default
