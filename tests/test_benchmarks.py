@@ -210,22 +210,20 @@ def test_report_without_records(tmp_path):
     assert "Missing: no finished runs" in text and "Missing from the short protocol" in text
 
 
-def test_a_caption_names_every_evaluation_setting():
-    def one_run(eval_freq: int, seed: int) -> Run:
-        record = {"n_timesteps": 1000, "seed": seed, "eval_freq": eval_freq, "eval_episodes": 10}
-        record |= {"machine": "m", "command": "c"}
-        return Run(Path("."), record, np.array([1000]), np.array([0.0]))
+def a_run(seed: int, eval_freq: int = 1000, n_evaluations: int = 1) -> Run:
+    """:return: a finished run that exists only in memory, evaluated every ``eval_freq`` steps"""
+    record = {"n_timesteps": eval_freq * n_evaluations, "seed": seed, "eval_freq": eval_freq, "eval_episodes": 10}
+    record |= {"machine": "m", "command": "c", "config": {}}
+    timesteps = eval_freq * np.arange(1, n_evaluations + 1)
+    return Run(Path(f"run-{seed}"), record, timesteps, np.arange(n_evaluations, dtype=float))
 
-    caption = report.describe([one_run(5000, 0), one_run(2000, 10)])
+
+def test_a_caption_names_every_evaluation_setting():
+    caption = report.describe([a_run(0, eval_freq=5000), a_run(10, eval_freq=2000)])
     assert "seeds [0, 10]; evaluation every 2,000 or 5,000 steps, 10 episodes." in caption
 
 
 def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch):
-    def one_run(seed: int) -> Run:
-        record = {"n_timesteps": 2000, "seed": seed, "eval_freq": 1000, "eval_episodes": 10, "machine": "m", "command": "c"}
-        record["config"] = {}
-        return Run(tmp_path / str(seed), record, np.array([1000, 2000]), np.array([0.0, 1.0]))
-
     legends: dict[str, list[str]] = {}
 
     def keep_legend(fig, path, runs, shade=""):
@@ -233,12 +231,12 @@ def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch)
 
     monkeypatch.setattr(report, "save_figure", keep_legend)
     cheetah = "HalfCheetah-v4"
-    groups = {("sap", cheetah): [one_run(0)]}
+    groups = {("sap", cheetah): [a_run(0, n_evaluations=2)]}
     text = "\n".join(report.figures(groups, [cheetah], tmp_path))
     # The default alone is no Fig. 3a/b.
     assert f"Missing: no records of SAP with N = 16, 64, 128 on {cheetah}" in text
     assert f"fig3ab_{cheetah}" not in legends
-    groups[("sap-n16", cheetah)] = [one_run(10), one_run(20)]
+    groups[("sap-n16", cheetah)] = [a_run(10, n_evaluations=2), a_run(20, n_evaluations=2)]
     report.figures(groups, [cheetah], tmp_path)
     n_particles = run.entry_values(cheetah)["n_particles"]
     assert legends[f"fig3ab_{cheetah}"] == ["SAP N=16 (2)", f"SAP N={n_particles} (sap.yml) (1)"]
