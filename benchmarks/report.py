@@ -7,8 +7,8 @@ report lists instead of a figure.
 """
 
 import argparse
-import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from functools import partial
 from pathlib import Path
 
@@ -169,6 +169,22 @@ def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
     return used
 
 
+@contextmanager
+def global_numpy_seed(seed: int) -> Iterator[None]:
+    """
+    Seed numpy's global generator for the block, then put back the caller's state.
+
+    rliable's ``StratifiedBootstrap`` draws its resamples from the global generator and ignores its ``random_state``,
+    so only this keeps the committed intervals the same from one regeneration to the next.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str]:
     """rliable's IQM and mean of normalised scores with 95% stratified bootstrap intervals, and the profile."""
     folders = [folder for folder in ("sap", *BASELINES) if any((folder, env) in groups for env in envs)]
@@ -193,10 +209,8 @@ def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str
     def iqm_and_mean(x: np.ndarray) -> np.ndarray:
         return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
 
-    with warnings.catch_warnings():
-        # arch deprecates the RandomState that rliable hands it; the seed keeps the committed intervals reproducible.
-        warnings.simplefilter("ignore", FutureWarning)
-        points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps, random_state=np.random.RandomState(0))
+    with global_numpy_seed(0):
+        points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps)
     lines += [
         f"Tasks: {', '.join(tasks)}; {reps:,} stratified bootstrap samples.",
         "",
@@ -214,7 +228,8 @@ def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str
     save_figure(fig, out / "figures" / "aggregate.png", runs, shade="95% stratified bootstrap CI")
     every = np.concatenate([s.ravel() for s in scores.values()])
     taus = np.linspace(min(0.0, every.min()), max(1.2, every.max()), 61)
-    profiles, profile_cis = rly.create_performance_profile(scores, taus, reps=reps)
+    with global_numpy_seed(0):
+        profiles, profile_cis = rly.create_performance_profile(scores, taus, reps=reps)
     fig, ax = plt.subplots(figsize=(7, 4))
     plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=profile_cis, ax=ax)
     ax.legend(handles=ax.get_lines()[: len(profiles)], labels=list(profiles), fontsize=7)

@@ -242,6 +242,28 @@ def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch)
     assert legends[f"fig3ab_{cheetah}"] == ["SAP N=16 (2)", f"SAP N={n_particles} (sap.yml) (1)"]
 
 
+def test_the_aggregate_is_the_same_on_every_call(tmp_path, monkeypatch):
+    monkeypatch.setattr(report, "save_figure", lambda *args, **kwargs: None)
+    env_id = "Pendulum-v1"
+
+    def finals(*returns: float) -> list[Run]:
+        return [Run(Path(f"run-{i}"), a_run(i).record, np.array([1000]), np.array([r])) for i, r in enumerate(returns)]
+
+    groups = {
+        ("random", env_id): finals(-1200.0, -1300.0),
+        ("sap", env_id): finals(-150.0, -400.0, -900.0, -160.0, -700.0),
+        ("sac", env_id): finals(-140.0, -600.0, -200.0, -1000.0, -300.0),
+    }
+    np.random.seed(1)
+    first = report.aggregate(groups, [env_id], tmp_path, reps=300)
+    # The caller's global numpy stream is left where it was.
+    after = np.random.random()
+    np.random.seed(1)
+    assert after == np.random.random()
+    np.random.seed(2)
+    assert report.aggregate(groups, [env_id], tmp_path, reps=300) == first
+
+
 def test_variants_map_to_folders():
     assert run.variant_spec("HalfCheetah-v4", "fixed") == ("sap-fixed", {"particle_update": "none", "resampling": "none"})
     assert run.variant_spec("HalfCheetah-v4", "grad+res") == (
