@@ -9,6 +9,7 @@ import pickle
 import shutil
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -247,7 +248,7 @@ def test_the_aggregate_is_the_same_on_every_call(tmp_path, monkeypatch):
     env_id = "Pendulum-v1"
 
     def finals(*returns: float) -> list[Run]:
-        return [Run(Path(f"run-{i}"), a_run(i).record, np.array([1000]), np.array([r])) for i, r in enumerate(returns)]
+        return [replace(a_run(seed), returns=np.array([r])) for seed, r in enumerate(returns)]
 
     groups = {
         ("random", env_id): finals(-1200.0, -1300.0),
