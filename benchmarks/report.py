@@ -276,7 +276,8 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
         lines += [
             f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry "
-            f'(N = {entry.get("n_particles")}, resampling {entry.get("resampling")!r}), so "sap" is the entry itself.',
+            f"(N = {entry.get('n_particles')}, d_min {entry.get('d_min')}, resampling {entry.get('resampling')!r}), "
+            'so "sap" is the entry itself and every particle count keeps the entry\'s d_min.',
             "",
         ]
     for env_id in [*FIG3CD, *(env for env in envs if env not in FIG3CD)]:
