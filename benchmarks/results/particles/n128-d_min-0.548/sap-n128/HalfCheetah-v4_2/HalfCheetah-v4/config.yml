@@ -1,0 +1,33 @@
+!!python/object/apply:collections.OrderedDict
+- - - batch_size
+    - 256
+  - - d_min
+    - 0.548
+  - - ent_coef
+    - auto
+  - - gamma
+    - 0.9995
+  - - learning_rate
+    - 0.00166
+  - - learning_starts
+    - 5000
+  - - n_critics
+    - 2
+  - - n_particles
+    - 128
+  - - n_timesteps
+    - 50000
+  - - particle_learning_rate
+    - 0.0019
+  - - particle_update_interval
+    - 50
+  - - policy
+    - MlpPolicy
+  - - policy_kwargs
+    - dict(net_arch=[256, 256])
+  - - resampling
+    - random
+  - - sigma_max
+    - 0.058
+  - - tau
+    - 0.0106
