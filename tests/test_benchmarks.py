@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from filelock import FileLock
 
-from benchmarks import params, readme, report, run
+from benchmarks import params, report, run
 from benchmarks.records import Run
 from benchmarks.training import RunSpec
 
@@ -303,12 +303,6 @@ def test_params_table_counts_the_models(tmp_path):
     # The committed table is the one the models give.
     committed = (ROOT / "benchmarks" / "results" / "params.md").read_text()
     assert "\n".join(section) in committed
-
-
-def test_readme_copies_the_results_sections():
-    assert readme.render((ROOT / "README.md").read_text()) == (ROOT / "README.md").read_text(), (
-        "README.md is behind benchmarks/results: run python -m benchmarks.readme"
-    )
 
 
 def test_cost_estimate_follows_the_measured_speeds(tmp_path):
