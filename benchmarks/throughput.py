@@ -157,11 +157,13 @@ def speed(args: argparse.Namespace) -> list[str]:
 
 
 def returns(args: argparse.Namespace) -> list[str]:
+    _, pendulum_steps = sap_hyperparams("Pendulum-v1")
+    warm_up = int(PAPER_HYPERPARAMS["learning_starts"])
     lines = [
         *provenance(
-            f"{args.workers} runs side by side, 1 thread each. Pendulum-v1: sap.yml, 10k steps, seeds {args.seeds}, "
-            "mean of 10 deterministic episodes. "
-            f"HalfCheetah-v4: the paper's configuration, {args.cheetah_steps} steps (10k of them warm-up), "
+            f"{args.workers} runs side by side, 1 thread each. Pendulum-v1: sap.yml, {pendulum_steps:,} steps, "
+            f"seeds {args.seeds}, mean of 10 deterministic episodes. "
+            f"{ENV_ID}: the paper's configuration, {args.cheetah_steps} steps ({warm_up:,} of them warm-up), "
             f"seeds {args.cheetah_seeds}, mean of 3 deterministic episodes."
         ),
         "",
@@ -193,19 +195,23 @@ def returns(args: argparse.Namespace) -> list[str]:
     return lines
 
 
+def column_label(model: SAP) -> str:
+    """
+    :param model: a SAP model whose soft target is set up
+    :return: its precision and compilation as the run has them, and whether that precision is what "auto" picks on
+        this machine
+    """
+    precision = "bf16" if model.target_precision_ == "bfloat16" else str(model.target_precision_)
+    auto, _ = resolve_precision("auto", model.device)
+    default = ", auto's choice here" if model.target_precision_ == auto else ""
+    return f"{precision} ({'compiled' if model.compile_target else 'eager'}{default})"
+
+
 def profile(args: argparse.Namespace) -> list[str]:
     """Where one SAP N=128 step goes: each phase of ``train()`` and of acting, timed on its own."""
     base: dict[str, Any] = {"policy": "MlpPolicy", **PAPER_HYPERPARAMS}
-    lines = [
-        *provenance(
-            "Median over 50 calls of each phase, after warm-up; the particle step runs once every 100 gradient steps,\n"
-            "so its share per environment step is a hundredth of its time."
-        ),
-        "",
-        "| phase (ms) | float32 | bf16 (eager, the default here) | bf16 + compile |",
-        "|---|---|---|---|",
-    ]
     columns = []
+    headers = []
     options = (
         {"target_precision": "float32"},
         {"target_precision": "bfloat16"},
@@ -213,6 +219,7 @@ def profile(args: argparse.Namespace) -> list[str]:
     )
     for option in options:
         model = SAP(env=gym.make(ENV_ID), seed=0, device="cpu", **{**base, **option, "learning_starts": 200})
+        headers.append(column_label(model))
         model.learn(400)
         data = model.replay_buffer.sample(model.batch_size)
         obs = model.observation_space.sample()
@@ -231,7 +238,7 @@ def profile(args: argparse.Namespace) -> list[str]:
             ),
             "critic update, target included": critic_step,
             "acting: predict(1 obs)": lambda model=model, obs=obs: model.predict(obs),
-            "particle step (every 100 steps)": lambda model=model, data=data: model._update_particles(data.observations),
+            "particle step": lambda model=model, data=data: model._update_particles(data.observations),
         }
         column = {}
         rates = [time_training(model, 100) for _ in range(3)]
@@ -246,6 +253,16 @@ def profile(args: argparse.Namespace) -> list[str]:
                 times.append(time.perf_counter() - start)
             column[name] = statistics.median(times) * 1e3
         columns.append(column)
+    interval = model.particle_update_interval
+    lines = [
+        *provenance(
+            f"Median over 50 calls of each phase, after warm-up; the particle step runs once every {interval} gradient "
+            f"steps,\nso its share per environment step is 1/{interval} of its time."
+        ),
+        "",
+        "| phase (ms) | " + " | ".join(headers) + " |",
+        "|---|" + "---|" * len(headers),
+    ]
     for name in columns[0]:
         lines.append(f"| {name} | " + " | ".join(f"{column[name]:.2f}" for column in columns) + " |")
     return lines

@@ -202,6 +202,7 @@ def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
     if model.num_timesteps < manager.n_timesteps:
         # rl-zoo3 stops quietly on KeyboardInterrupt; a run cut short is not a finished run.
         raise RuntimeError(f"training stopped at {model.num_timesteps} of {manager.n_timesteps} steps")
+    evaluate_at_end(manager.callbacks, model)
     train_seconds = learn_seconds - manager.eval_seconds
     return Path(manager.save_path), {
         "n_timesteps": int(manager.n_timesteps),
@@ -212,6 +213,22 @@ def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
         "eval_seconds": manager.eval_seconds,
         "steps_per_second": model.num_timesteps / train_seconds,
     }
+
+
+def evaluate_at_end(callbacks: list[Any], model: Any) -> None:
+    """
+    Evaluate once more at the end of training unless the last evaluation was at the last step: a run shorter than
+    its evaluation interval (or not a multiple of it) still ends with an evaluation of the model it hands back.
+
+    :param callbacks: the ExperimentManager's callbacks (no evaluation callback: nothing to do)
+    :param model: the trained model
+    """
+    for callback in callbacks:
+        if isinstance(callback, EvalCallback):
+            done = callback.evaluations_timesteps
+            if not done or done[-1] != model.num_timesteps:
+                callback.eval_freq = 1  # the next step of the callback evaluates (and saves evaluations.npz)
+                callback.on_step()
 
 
 def file_config(spec: RunSpec) -> dict[str, Any]:
@@ -269,6 +286,8 @@ def execute(spec: RunSpec, command: str) -> dict[str, Any]:
             with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
                 run = random_run if spec.algo == "random" else zoo_run
                 save_path, measured = run(spec, Path(tmp))
+            if final_return(save_path) is None:
+                raise RuntimeError(f"the run made no evaluation (eval_freq {spec.eval_freq}): it has no final return")
         except Exception:
             return {"status": "crashed", "spec": spec, "error": traceback.format_exc(), "log_tail": log.getvalue()[-4000:]}
         record = {

@@ -3,6 +3,7 @@
 Every run writes into pytest's tmp_path, never into the committed records.
 """
 
+import io
 import json
 import os
 import pickle
@@ -412,3 +413,50 @@ def test_goal_table_from_the_tiny_grid(tiny_grid, tmp_path):
     assert goal.entry_kind("Hopper-v4") == goal.entry_kind("Reacher-v4") == "default entry, not tuned on this task"
     # A budget no run was made with is reported missing, not compared.
     assert goal.table(folder, 300, envs=(ENV,))[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
+
+
+def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
+    from benchmarks.training import execute
+
+    spec = RunSpec("sap", ENV, seed=0, budget=150, eval_freq=5000, eval_episodes=1)
+    result = execute(spec, "pytest")  # in this process: conftest puts its thread count back
+    assert result["status"] == "finished", result.get("error")
+    evaluations = np.load(io.BytesIO(result["files"]["evaluations.npz"])) if "evaluations.npz" in result["files"] else None
+    assert evaluations is not None, (
+        f"a run of 150 steps evaluated every 5,000 kept no evaluations.npz: {sorted(result['files'])}"
+    )
+    assert list(evaluations["timesteps"]) == [150]
+    assert result["record"]["final_return"] == pytest.approx(evaluations["results"][-1].mean())
+
+
+def test_a_run_without_an_evaluation_is_not_finished(tmp_path):
+    # eval_freq 0: rl-zoo3 makes no evaluation callback, so the run has no final return.
+    spec = RunSpec("sap", ENV, seed=0, budget=100, eval_freq=0, eval_episodes=1)
+    summary = run.run_grid([spec], tmp_path, workers=1, command="pytest")
+    assert not summary.finished, "a run without an evaluation was counted as finished"
+    assert "evaluation" in summary.crashed[f"sap {ENV} seed 0"]
+    assert not list(tmp_path.glob("sap/*/record.json"))
+
+
+def test_throughput_labels_come_from_the_runs(monkeypatch):
+    import argparse
+    from concurrent.futures import ThreadPoolExecutor
+
+    from benchmarks import throughput
+
+    # A small SAP on Pendulum-v1 with its own particle interval and warm-up, on a CPU where "auto" is float32.
+    small = {"n_particles": 8, "batch_size": 16, "particle_update_interval": 7, "learning_starts": 2000}
+    monkeypatch.setattr(throughput, "PAPER_HYPERPARAMS", {**small, "policy_kwargs": {"net_arch": [16]}})
+    monkeypatch.setattr(throughput, "ENV_ID", "Pendulum-v1")
+    monkeypatch.setattr(throughput, "resolve_precision", lambda precision, device: ("float32", "no AMX"))
+    text = "\n".join(throughput.profile(argparse.Namespace()))
+    header = next(line for line in text.splitlines() if line.startswith("| phase (ms) |"))
+    float32, bf16, _ = (cell.strip() for cell in header.strip("|").split("|")[1:])
+    assert "auto" in float32 and "auto" not in bf16 and "default" not in bf16, f"auto picks float32 here:\n{text}"
+    assert "every 7 gradient steps" in text and "every 100" not in text, text
+    # The returns' warm-up is the configuration's, not a fixed 10k.
+    monkeypatch.setattr(throughput, "ProcessPoolExecutor", ThreadPoolExecutor)
+    monkeypatch.setattr(throughput, "seeded_return", lambda *args: 0.0)
+    options = argparse.Namespace(workers=1, seeds=[0], cheetah_seeds=[0], cheetah_steps=3000)
+    text = "\n".join(throughput.returns(options))
+    assert "3000 steps (2,000 of them warm-up)" in text and "10k" not in text, text
