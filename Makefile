@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 # wheel index: make TORCH="torch==2.13.0 --index-url <PyTorch's CPU wheel index>".
 TORCH ?= torch==2.13.0
 
-.PHONY: venv install train test test-wheel lint clean
+.PHONY: venv install train test test-wheel lint docs clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ lint: venv
 test: lint
 	$(BIN)/python -m pytest -n 2 tests
 
+# Install the docs extra and build the HTML site in docs/_build/html; every warning is an error.
+docs: venv
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
+
 # Build a wheel, install it (not the source tree) in its own venv, and run the rl-zoo3 tests against it.
 WHEEL_VENV ?= .venv-wheel
 test-wheel:
@@ -48,4 +53,4 @@ test-wheel:
 	rm -rf dist build
 
 clean:
-	rm -rf $(VENV) $(WHEEL_VENV) dist build *.egg-info
+	rm -rf $(VENV) $(WHEEL_VENV) dist build *.egg-info docs/_build
