@@ -32,7 +32,6 @@ myst_heading_anchors = 3
 # The API pages: members in source order, the signature's type hints in the parameter list.
 autodoc_member_order = "bysource"
 autodoc_typehints = "description"
-autodoc_class_signature = "separated"
 
 html_theme = "sphinx_rtd_theme"
 html_title = f"sb3-sap {release}"
