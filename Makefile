@@ -8,7 +8,7 @@ BIN := $(VENV)/bin
 # wheel index: make TORCH="torch==2.13.0 --index-url <PyTorch's CPU wheel index>".
 TORCH ?= torch==2.13.0
 
-.PHONY: venv install train test test-wheel lint docs clean
+.PHONY: venv install train test test-wheel lint docs results clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,12 @@ test: lint
 docs: venv
 	$(BIN)/python -m pip install --quiet -e ".[docs]"
 	$(BIN)/python -m sphinx -W --keep-going -b html docs docs/_build/html
+
+# Regenerate every results file of benchmarks/results (tables and figures) from the committed records; nothing
+# trains or is timed. tests/test_benchmarks.py holds the committed files equal to what this writes.
+results: venv
+	$(BIN)/python -m pip install --quiet -e ".[benchmarks]"
+	$(BIN)/python -m benchmarks all
 
 # Build a wheel, install it (not the source tree) in its own venv, and run the rl-zoo3 tests against it.
 WHEEL_VENV ?= .venv-wheel

@@ -1,23 +1,19 @@
-"""Shared helpers of the benchmark scripts: the machine description, the one results writer and the peers'
-rl-zoo3 settings."""
+"""Shared helpers of the benchmarks: the machine description, the results sections and the measurement records."""
 
+import json
 import platform
 import re
 import shlex
 import sys
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numpy as np
 import torch as th
-import yaml
-
-from sb3_sap.hyperparams import parse_policy_kwargs
-
-Model = TypeVar("Model")
 
 RESULTS = Path(__file__).resolve().parent / "results"
+# The one command that regenerates every results file from the committed records.
+REGENERATE = "python -m benchmarks all"
 
 
 def machine_description() -> str:
@@ -54,20 +50,6 @@ def command_line() -> str:
     return shlex.join(["python", *argv])
 
 
-def provenance(extra: str = "") -> list[str]:
-    """
-    The lines that open every results section: the command, the machine and what else the caller says.
-
-    :param extra: more about the measurement (budget, seeds, threads), appended after the machine
-    :return: Markdown lines (each but the last ends in a hard line break)
-    """
-    lines = [f"Command: `{command_line()}`  ", f"Machine: {machine_description()}"]
-    if extra:
-        lines[-1] += "  "
-        lines.append(extra)
-    return lines
-
-
 def marked(name: str, lines: list[str]) -> list[str]:
     """:return: ``lines`` between the markers ``<!-- name -->`` and ``<!-- /name -->``"""
     return [f"<!-- {name} -->", *lines, f"<!-- /{name} -->"]
@@ -92,64 +74,41 @@ def replace_section(text: str, name: str, body: str) -> str:
     return re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: begin + body + end, text, flags=re.S)
 
 
-def write_results(
-    path: Path, lines: list[str], section: str | None = None, title: str | None = None, heading: str | None = None
-) -> None:
+def write_section(path: Path, name: str, lines: list[str], title: str | None = None) -> None:
     """
-    Write a results file, whole or one section of it.
+    Write one marked section of a results file, keeping the rest of the file (its headings and written findings).
 
     :param path: the Markdown file
-    :param lines: its content; with ``section``, the content of that section (markers added here)
-    :param section: replace only the section of this name, keeping the rest of the file (added at the end
-        if the file has no such section yet)
-    :param title: the heading of a new file, when ``section`` is given and the file does not exist
-    :param heading: the heading put before a new section, outside its markers (so that a copy of the section
-        elsewhere, as in the README, does not bring the heading along)
+    :param name: the section's name (a section not in the file yet is added at its end)
+    :param lines: the section's content (markers added here)
+    :param title: the heading of a new file
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    if section is None:
-        text = "\n".join(lines) + "\n"
+    text = path.read_text() if path.exists() else f"# {title or path.stem}\n"
+    body = "\n".join(lines) + "\n"
+    if f"<!-- {name} -->" in text:
+        text = replace_section(text, name, body)
     else:
-        text = path.read_text() if path.exists() else f"# {title or path.stem}\n"
-        body = "\n".join(lines) + "\n"
-        if f"<!-- {section} -->" in text:
-            text = replace_section(text, section, body)
-        else:
-            head = [heading, ""] if heading else []
-            text = text.rstrip("\n") + "\n\n" + "\n".join([*head, *marked(section, lines)]) + "\n"
+        text = text.rstrip("\n") + "\n\n" + "\n".join(marked(name, lines)) + "\n"
     path.write_text(text)
-    print(text if section is None else "\n".join(lines))
 
 
-def zoo_hyperparams(algo: str, env_id: str) -> dict[str, Any]:
-    """rl-zoo3's own entry for ``algo`` on ``env_id``, turned into keyword arguments of the SB3 class."""
-    import rl_zoo3
-    from stable_baselines3.common.noise import NormalActionNoise
-
-    path = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
-    params = dict(yaml.safe_load(path.read_text())[env_id])
-    params.pop("n_timesteps", None)
-    policy = params.pop("policy")
-    parse_policy_kwargs(params)
-    noise_type, noise_std = params.pop("noise_type", None), params.pop("noise_std", None)
-    if noise_type == "normal":
-        # HalfCheetah's action space has 6 dimensions.
-        params["action_noise"] = NormalActionNoise(np.zeros(6), noise_std * np.ones(6))
-    return {"policy": policy, **params}
-
-
-def timed_rounds(models: dict[str, Model], rounds: int, timer: Callable[[Model], float]) -> dict[str, list[float]]:
+def write_measurement(path: Path, before: list[str], columns: list[str], rows: list[list[str]], after: list[str]) -> None:
     """
-    Time every model once per round, in turn, so that a slow phase of the machine falls on all of them.
+    Write a measurement record: a measured table as its cells were printed, with what was measured how.
 
-    :param models: the models, by name
-    :param rounds: how many rounds
-    :param timer: one timed measurement of a model (steps/s)
-    :return: each model's measurements, one per round
+    :param path: the JSON file (under ``results/measurements``)
+    :param before: the lines before the table (command, machine, setting)
+    :param columns: the table's header
+    :param rows: its cells
+    :param after: the lines after it
     """
-    rates: dict[str, list[float]] = {name: [] for name in models}
-    for round_index in range(rounds):
-        for name, model in models.items():
-            rates[name].append(timer(model))
-        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
-    return rates
+
+    def block(items: list[Any]) -> str:
+        return "[\n" + ",\n".join(f"  {json.dumps(item, ensure_ascii=False)}" for item in items) + "\n ]" if items else "[]"
+
+    fields = [f' "before": {block(before)}', f' "columns": {json.dumps(columns, ensure_ascii=False)}']
+    fields += [f' "rows": {block(rows)}', f' "after": {block(after)}']
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("{\n" + ",\n".join(fields) + "\n}\n")
+    print(f"wrote {shown(path)}: now run python -m benchmarks all")

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from benchmarks.run import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
+from benchmarks.protocol import BASELINES, PROTOCOL, variant_spec
 from benchmarks.training import RECORD
 from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 
@@ -25,13 +25,6 @@ REFERENCE = {
     "Pendulum": (-156.995, "SB3 SAC on Pendulum-v1, 20k steps"),
 }
 REFERENCE_SOURCE = "rl-baselines3-zoo's benchmark.md (DLR-RM/rl-baselines3-zoo), the `sac` rows"
-BASELINES = tuple(algo for algo in ALGOS if algo not in ("sap", "random"))
-# The short protocol of the README: seeds and budget per task, the SAP variants on HalfCheetah-v4.
-PROTOCOL: dict[str, dict[str, Any]] = {
-    "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": None, "variants": ()},
-    "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": ()},
-    "HalfCheetah-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": tuple(v for v in VARIANTS if v != "default")},
-}
 LABELS = {
     "sap": "SAP",
     "sap-fixed": "Fixed particles",
@@ -189,3 +182,25 @@ def missing(groups: dict[tuple[str, str], list[Run]]) -> list[str]:
             if gap:
                 lacking.setdefault((env_id, gap), []).append(label(folder))
     return [f"- {env_id}, seeds {', '.join(map(str, gap))}: {', '.join(names)}" for (env_id, gap), names in lacking.items()]
+
+
+def describe(runs: list[Run]) -> str:
+    """:return: budget, seeds, machine and command of a set of runs, for a caption"""
+    steps = sorted({run.record["n_timesteps"] for run in runs if run.record["n_timesteps"]})
+    seeds = sorted({run.record["seed"] for run in runs})
+    machines = sorted({run.record["machine"] for run in runs})
+    commands = sorted({run.record["command"] for run in runs})
+    # Pendulum-v1 is evaluated more often than the MuJoCo tasks, so one caption can cover several settings.
+    eval_freqs = sorted({run.record["eval_freq"] for run in runs})
+    eval_episodes = sorted({run.record["eval_episodes"] for run in runs})
+    return (
+        f"Budget: {', '.join(f'{s:,}' for s in steps) or '-'} steps; seeds {seeds}; "
+        f"evaluation every {' or '.join(f'{f:,}' for f in eval_freqs)} steps, "
+        f"{' or '.join(str(e) for e in eval_episodes)} episodes.  \n"
+        f"Machine: {'; '.join(machines)} (1 thread per run).  \nRuns made by: " + "; ".join(f"`{c}`" for c in commands)
+    )
+
+
+def budget_rule(runs: list[Run]) -> str:
+    changes = {f"{key} {old:,} -> {new:,}" for run in runs for key, (old, new) in run.record["budget_rule"].items()}
+    return ", ".join(sorted(changes)) or "-"

@@ -11,7 +11,6 @@ skipped; a crash is reported and the grid goes on. Runs go to a local process po
 """
 
 import argparse
-import inspect
 import json
 import multiprocessing
 import os
@@ -26,46 +25,11 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from benchmarks.common import RESULTS, command_line
+from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
 from benchmarks.training import RECORD, RunSpec, execute, file_config
-from sb3_sap import SAP
-from sb3_sap.hyperparams import load_hyperparams
 
 RECORDS = RESULTS / "records"
-ALGOS = ("sap", "ddpg", "td3", "sac", "ppo", "trpo", "tqc", "crossq", "random")
-AUTHORS_SEEDS = (0, 10, 20, 30, 40)
-# The paper's Fig. 2 ablation and Fig. 3a/b particle counts; "default" is hyperparams/sap.yml as it is.
-VARIANTS: dict[str, dict[str, Any]] = {
-    "default": {},
-    "fixed": {"particle_update": "none", "resampling": "none"},
-    "grad": {"particle_update": "naive", "resampling": "none"},
-    "grad+res": {"particle_update": "naive", "resampling": "random"},
-    "sap": {"particle_update": "weighted", "resampling": "random"},
-    "n16": {"n_particles": 16},
-    "n64": {"n_particles": 64},
-    "n128": {"n_particles": 128},
-}
-VARIANT_FOLDERS = {"fixed": "sap-fixed", "grad": "sap-grad", "grad+res": "sap-grad-res", "sap": "sap-weighted-res"}
 CRASHES = "crashed"
-
-
-def entry_values(env_id: str) -> dict[str, Any]:
-    """:return: SAP's keyword arguments for the task: sap.yml's entry, and SAP's defaults where it is silent"""
-    defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
-    return {**defaults, **load_hyperparams(env_id)}
-
-
-def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
-    """
-    :param env_id: the task
-    :param variant: a key of ``VARIANTS``
-    :return: the variant's algorithm folder and its overrides. A variant that changes nothing in sap.yml's
-        entry for the task is the plain ``sap`` run (e.g. ``n128`` on Walker2d-v4), so it runs once.
-    """
-    overrides = VARIANTS[variant]
-    entry = entry_values(env_id)
-    if all(entry.get(key) == value for key, value in overrides.items()):
-        return "sap", {}
-    return VARIANT_FOLDERS.get(variant, f"sap-{variant}"), dict(overrides)
 
 
 def build_grid(args: argparse.Namespace) -> list[RunSpec]:

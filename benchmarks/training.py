@@ -32,14 +32,16 @@ from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import set_random_seed
 
 from benchmarks.common import machine_description
-from benchmarks.params import count_parameters
+from benchmarks.protocol import warm_up_cap
 
 RECORD = "record.json"
 # What a run keeps: rl-zoo3's evaluations and monitor files, SB3's csv log, rl-zoo3's config. No model files.
 KEPT = ("evaluations.npz", "*.monitor.csv", "progress.csv", "*/config.yml", "*/args.yml")
 PACKAGES = ("stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3-sap", "gymnasium", "mujoco", "torch", "numpy")
-# Below a task's n_timesteps, every off-policy algorithm's warm-up is capped at this fraction of the budget.
-LEARNING_STARTS_FRACTION = 10
+# Where a parameter's top-level module puts it (the paper's Table I). Targets (critic_target, actor_target) are left
+# out, as in the paper: they are copies, not trained by a gradient.
+PARAMETER_GROUPS = {"actor": "pi", "particles": "pi", "action_net": "pi", "log_std": "pi", "critic": "Q", "value_net": "V"}
+EXTRACTOR_GROUPS = {"policy_net": "pi", "value_net": "V"}
 
 
 @dataclass
@@ -103,7 +105,7 @@ def experiment_manager_class() -> type:
                 algo_class = ALGOS[self.algo]
                 if self.budget < file_steps and issubclass(algo_class, OffPolicyAlgorithm):
                     default = inspect.signature(algo_class.__init__).parameters["learning_starts"].default
-                    cap = self.budget // LEARNING_STARTS_FRACTION
+                    cap = warm_up_cap(self.budget)
                     # SAP's exploration warm-up is a warm-up too, under the same rule.
                     warm_ups = {"learning_starts": hyperparams.get("learning_starts", default)}
                     warm_ups["warmup_steps"] = hyperparams.get("warmup_steps")
@@ -134,6 +136,27 @@ def experiment_manager_class() -> type:
             return timed_on_step
 
     return Manager
+
+
+def count_parameters(model: Any) -> dict[str, int]:
+    """
+    Trained parameters of a model's policy, by role.
+
+    :param model: an SB3 (or sb3-contrib, or SAP) model
+    :return: ``pi`` (actor, particles, or the policy head of an on-policy net), ``Q`` (critics), ``V``
+        (value net), ``other`` (shared layers) and ``total``; target networks are not counted
+    """
+    counts = {"pi": 0, "Q": 0, "V": 0, "other": 0}
+    for name, parameter in model.policy.named_parameters():
+        parts = name.split(".")
+        if any(part.endswith("_target") for part in parts):
+            continue
+        group = PARAMETER_GROUPS.get(parts[0], "other")
+        if parts[0] == "mlp_extractor" and len(parts) > 1:
+            group = EXTRACTOR_GROUPS.get(parts[1], "other")
+        counts[group] += parameter.numel()
+    counts["total"] = sum(counts.values())
+    return counts
 
 
 class RandomPolicy:

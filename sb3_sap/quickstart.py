@@ -4,8 +4,66 @@ Usage: ``python -m sb3_sap.quickstart [--env Pendulum-v1] [--timesteps N] [--see
 """
 
 import argparse
+from typing import Any, NamedTuple
 
-from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+
+from sb3_sap.hyperparams import load_hyperparams
+from sb3_sap.sap.sap import SAP
+
+# The evaluation env is seeded apart from the training env, so that evaluation episodes are not the training's.
+EVAL_SEED_OFFSET = 1000
+
+
+class Evaluation(NamedTuple):
+    """What :func:`train_and_evaluate` measured: the mean and standard deviation of the evaluation returns."""
+
+    mean_return: float
+    std_return: float
+
+
+def sap_hyperparams(env_id: str, **overrides: Any) -> tuple[dict[str, Any], int]:
+    """
+    The ``sap.yml`` entry of ``env_id`` with ``overrides`` applied, split into SAP's keyword arguments and
+    the training budget.
+
+    :param env_id: a Gymnasium environment id
+    :param overrides: values that replace the file's (``n_timesteps`` included)
+    :return: the keyword arguments of :class:`sb3_sap.SAP` and ``n_timesteps``
+    """
+    params = {**load_hyperparams(env_id), **overrides}
+    return params, int(params.pop("n_timesteps"))
+
+
+def train_and_evaluate(
+    env_id: str,
+    hyperparams: dict[str, Any],
+    n_timesteps: int,
+    seed: int = 0,
+    n_eval_episodes: int = 10,
+    device: str = "cpu",
+    progress_bar: bool = False,
+) -> Evaluation:
+    """
+    Train SAP on ``env_id``, then evaluate its deterministic policy with SB3's ``evaluate_policy`` on an env
+    seeded with ``seed + EVAL_SEED_OFFSET``.
+
+    :param env_id: a Gymnasium environment id
+    :param hyperparams: SAP's keyword arguments (``policy`` included), e.g. from :func:`sap_hyperparams`
+    :param n_timesteps: training budget
+    :param seed: seed of the model and of the training env
+    :param n_eval_episodes: evaluation episodes
+    :param device: PyTorch device
+    :param progress_bar: show SB3's progress bar during training
+    :return: the mean and standard deviation of the evaluation episodes' returns
+    """
+    model = SAP(env=make_vec_env(env_id, n_envs=1, seed=seed), seed=seed, device=device, **hyperparams)
+    model.learn(n_timesteps, progress_bar=progress_bar)
+    eval_env = make_vec_env(env_id, n_envs=1, seed=seed + EVAL_SEED_OFFSET)
+    mean_return, std_return = evaluate_policy(model, eval_env, n_eval_episodes=n_eval_episodes, deterministic=True)
+    assert isinstance(mean_return, float) and isinstance(std_return, float), "the mean and std over the episodes"
+    return Evaluation(mean_return, std_return)
 
 
 def main(argv: list[str] | None = None) -> float:
@@ -23,14 +81,14 @@ def main(argv: list[str] | None = None) -> float:
     overrides = {} if args.timesteps is None else {"n_timesteps": args.timesteps}
     params, n_timesteps = sap_hyperparams(args.env, **overrides)
     # device "auto", as SB3's own default: the quick start uses a GPU where there is one.
-    result = train_and_evaluate(
+    mean_return, std_return = train_and_evaluate(
         args.env, params, n_timesteps, seed=args.seed, n_eval_episodes=args.n_eval_episodes, device="auto", progress_bar=True
     )
     print(
         f"SAP on {args.env}, {n_timesteps} steps, seed {args.seed}: mean deterministic return "
-        f"{result.mean_return:.1f} +/- {result.std_return:.1f} over {args.n_eval_episodes} episodes"
+        f"{mean_return:.1f} +/- {std_return:.1f} over {args.n_eval_episodes} episodes"
     )
-    return result.mean_return
+    return mean_return
 
 
 if __name__ == "__main__":

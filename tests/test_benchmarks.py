@@ -1,4 +1,4 @@
-"""The benchmark machinery on a tiny grid: runner (local pool and Ray), records, rl-zoo3's plots, report, Table I.
+"""The benchmark pipeline: runner (local pool and Ray), records, rl-zoo3's plots, the report stage and its tables.
 
 Every run writes into pytest's tmp_path, never into the committed records.
 """
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 from filelock import FileLock
 
-from benchmarks import params, report, run
-from benchmarks.records import Run
+from benchmarks import figures, measure, protocol, report, run, tables
+from benchmarks.records import Run, describe
 from benchmarks.training import RunSpec
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -193,7 +193,8 @@ def test_rl_zoo3_plots_read_the_records(tiny_grid, tmp_path):
 
 def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
     folder, _ = tiny_grid
-    text = report.main(["-f", str(folder), "--out", str(tmp_path), "--reps", "200"]).read_text()
+    assert report.main(["-f", str(folder), "--out", str(tmp_path), "--reps", "200"]) == 0
+    text = (tmp_path / "benchmark.md").read_text()
     finals = final_returns(folder)
     sap = [finals[("sap", seed)] for seed in (0, 1)]
     assert f"| {ENV} | SAP | {np.mean(sap):.1f} ± {np.std(sap):.1f} | 2 |" in text
@@ -208,7 +209,8 @@ def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
 
 
 def test_report_without_records(tmp_path):
-    text = report.main(["-f", str(tmp_path / "none"), "--out", str(tmp_path)]).read_text()
+    assert report.main(["-f", str(tmp_path / "none"), "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "benchmark.md").read_text()
     assert "Missing: no finished runs" in text and "Missing from the short protocol" in text
 
 
@@ -221,7 +223,7 @@ def a_run(seed: int, eval_freq: int = 1000, n_evaluations: int = 1) -> Run:
 
 
 def test_a_caption_names_every_evaluation_setting():
-    caption = report.describe([a_run(0, eval_freq=5000), a_run(10, eval_freq=2000)])
+    caption = describe([a_run(0, eval_freq=5000), a_run(10, eval_freq=2000)])
     assert "seeds [0, 10]; evaluation every 2,000 or 5,000 steps, 10 episodes." in caption
 
 
@@ -231,21 +233,21 @@ def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch)
     def keep_legend(fig, path, runs, shade=""):
         legends[path.stem] = [text.get_text() for text in fig.axes[0].get_legend().get_texts()]
 
-    monkeypatch.setattr(report, "save_figure", keep_legend)
+    monkeypatch.setattr(figures, "save_figure", keep_legend)
     cheetah = "HalfCheetah-v4"
     groups = {("sap", cheetah): [a_run(0, n_evaluations=2)]}
-    text = "\n".join(report.figures(groups, [cheetah], tmp_path))
+    text = "\n".join(figures.figures(groups, [cheetah], tmp_path))
     # The default alone is no Fig. 3a/b.
     assert f"Missing: no records of SAP with N = 16, 64, 128 on {cheetah}" in text
     assert f"fig3ab_{cheetah}" not in legends
     groups[("sap-n16", cheetah)] = [a_run(10, n_evaluations=2), a_run(20, n_evaluations=2)]
-    report.figures(groups, [cheetah], tmp_path)
-    n_particles = run.entry_values(cheetah)["n_particles"]
+    figures.figures(groups, [cheetah], tmp_path)
+    n_particles = protocol.entry_values(cheetah)["n_particles"]
     assert legends[f"fig3ab_{cheetah}"] == ["SAP N=16 (2)", f"SAP N={n_particles} (sap.yml) (1)"]
 
 
 def test_the_aggregate_is_the_same_on_every_call(tmp_path, monkeypatch):
-    monkeypatch.setattr(report, "save_figure", lambda *args, **kwargs: None)
+    monkeypatch.setattr(figures, "save_figure", lambda *args, **kwargs: None)
     env_id = "Pendulum-v1"
 
     def finals(*returns: float) -> list[Run]:
@@ -257,29 +259,29 @@ def test_the_aggregate_is_the_same_on_every_call(tmp_path, monkeypatch):
         ("sac", env_id): finals(-140.0, -600.0, -200.0, -1000.0, -300.0),
     }
     np.random.seed(1)
-    first = report.aggregate(groups, [env_id], tmp_path, reps=300)
+    first = figures.aggregate(groups, [env_id], tmp_path, reps=300)
     # The caller's global numpy stream is left where it was.
     after = np.random.random()
     np.random.seed(1)
     assert after == np.random.random()
     np.random.seed(2)
-    assert report.aggregate(groups, [env_id], tmp_path, reps=300) == first
+    assert figures.aggregate(groups, [env_id], tmp_path, reps=300) == first
 
 
 def test_variants_map_to_folders():
-    assert run.variant_spec("HalfCheetah-v4", "fixed") == ("sap-fixed", {"particle_update": "none", "resampling": "none"})
-    assert run.variant_spec("HalfCheetah-v4", "grad+res") == (
+    assert protocol.variant_spec("HalfCheetah-v4", "fixed") == ("sap-fixed", {"particle_update": "none", "resampling": "none"})
+    assert protocol.variant_spec("HalfCheetah-v4", "grad+res") == (
         "sap-grad-res",
         {"particle_update": "naive", "resampling": "random"},
     )
     # A variant equal to sap.yml's entry is the plain sap run, made once (Ant-v4: the authors' N = 128).
-    assert run.variant_spec("Ant-v4", "n128") == ("sap", {})
-    assert run.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
+    assert protocol.variant_spec("Ant-v4", "n128") == ("sap", {})
+    assert protocol.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
     # HalfCheetah-v4's tuned entry has N = 8, so N = 128 is a run of its own.
-    assert run.variant_spec("HalfCheetah-v4", "n128") == ("sap-n128", {"n_particles": 128})
+    assert protocol.variant_spec("HalfCheetah-v4", "n128") == ("sap-n128", {"n_particles": 128})
     # A task without an entry takes the default entry's (N = 8).
-    assert run.variant_spec("Reacher-v4", "n16") == ("sap-n16", {"n_particles": 16})
-    assert run.variant_spec("Reacher-v4", "sap") == ("sap", {})
+    assert protocol.variant_spec("Reacher-v4", "n16") == ("sap-n16", {"n_particles": 16})
+    assert protocol.variant_spec("Reacher-v4", "sap") == ("sap", {})
     specs = run.build_grid(
         run.parser().parse_args(
             ["--algos", "sap", "--envs", "HalfCheetah-v4", "--seeds", "0", "--variants", "sap", "n128", "n16"]
@@ -288,9 +290,9 @@ def test_variants_map_to_folders():
     assert [spec.folder for spec in specs] == ["sap", "sap-n128", "sap-n16"]
 
 
-def test_params_table_counts_the_models(tmp_path):
-    counts = params.main(["--out", str(tmp_path / "params.md")])
-    _, models, section = params.build()
+def test_params_table_counts_the_models():
+    counts = tables.parameter_counts()
+    models = {name: model for name, (_, model) in tables.table_models().items()}
     sap = models["SAP"]
     assert counts["SAP"]["pi"] == sap.particles.means.numel() + sap.particles.stds.numel() == 128 * 6 * 2
     assert counts["SAP"]["Q"] == sum(p.numel() for p in sap.critic.parameters()) == 220_501
@@ -300,47 +302,32 @@ def test_params_table_counts_the_models(tmp_path):
         assert counts[name]["Q"] == sum(p.numel() for p in model.critic.parameters())
         assert counts[name]["V"] == 0
     assert counts["TD3"]["Q"] == 2 * counts["DDPG"]["Q"]
-    assert counts["SAC"]["total"] == params.PAPER["SAC"][3] - params.PAPER["SAC"][2]  # the paper's, less its V
-    # The committed table is the one the models give.
-    committed = (ROOT / "benchmarks" / "results" / "params.md").read_text()
-    assert "\n".join(section) in committed
+    assert counts["SAC"]["total"] == tables.PAPER_PARAMETERS["SAC"][3] - tables.PAPER_PARAMETERS["SAC"][2]  # less its V
 
 
-def test_cost_estimate_follows_the_measured_speeds(tmp_path):
-    from benchmarks import cost
-    from benchmarks.common import marked_sections
-
-    committed_file = ROOT / "benchmarks" / "results" / "cost.md"
-    cost.main(["--rates", str(committed_file), "--out", str(tmp_path / "cost.md")])
-    committed = marked_sections(committed_file.read_text())["cost"]
-    fresh = marked_sections((tmp_path / "cost.md").read_text())["cost"]
-    # The first line names the command that wrote the section: pytest's here.
-    assert fresh.split("\n", 1)[1] == committed.split("\n", 1)[1], (
-        "benchmarks/results/cost.md's cost section is behind its rates: run python -m benchmarks.cost"
-    )
+def test_cost_estimate_follows_the_measured_speeds():
+    record = "measurements/cost.cost-rates.json"
+    lines = tables.cost(record)
     # 1M steps at SAC's measured rate, both tasks, five seeds, one core a run.
-    rates = cost.measured_rates(committed_file)
-    sac_row = next(line for line in committed.splitlines() if line.startswith("| sac "))
+    rates = tables.measured_rates(record)
+    sac_row = next(line for line in lines if line.startswith("| sac "))
     assert sac_row.endswith(f"| {1e6 / rates['sac'] / 3600 * 2 * 5:,.0f} |")
     # Every kind of run the protocol makes has a measured rate.
-    assert set(rates) == set(cost.run_kinds())
+    assert set(rates) == set(tables.run_kinds())
 
 
 @pytest.mark.slow
 def test_cost_measures_off_policy_on_policy_and_variant_runs(tmp_path):
-    from benchmarks import cost
-
-    out = tmp_path / "cost.md"
     only = ["sac", "ppo", "sap-n16"]
     tiny = ["--rounds", "1", "--seconds", "0.01", "--learning-starts", "100"]
-    cost.main(["measure", "--only", *only, *tiny, "--out", str(out)])
-    rates = cost.measured_rates(out)
+    measure.main(["cost-rates", "--only", *only, *tiny, "--out", str(tmp_path)])
+    record = str(tmp_path / "cost.cost-rates.json")
+    rates = tables.measured_rates(record)
     assert list(rates) == only and all(rate > 0 for rate in rates.values())
-    assert "| sap-n16 | n_particles=16 |" in out.read_text()
-    cost.main(["--out", str(out)])
-    text = out.read_text()
+    assert "| sap-n16 | n_particles=16 |" in "\n".join(tables.measured(record))
+    text = "\n".join(tables.cost(record))
     assert "| ppo (both tasks) |" in text and "| sap-n16 (HalfCheetah-v4) |" in text
-    assert "left out of the total: sap, td3" in text
+    assert "left out of the total: sap, ddpg, td3" in text
 
 
 def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
@@ -364,10 +351,9 @@ def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
 
 
 def test_diagnosis_table_reads_the_committed_records():
-    from benchmarks import diagnosis
     from benchmarks.common import RESULTS
 
-    lines = diagnosis.table(RESULTS / "diagnosis")
+    lines = tables.diagnosis("diagnosis")
     paper = next(line for line in lines if line.startswith("| paper |"))
     # The paper's entry at 30k steps: its final return and its evaluations, from the record.
     record = json.loads((RESULTS / "diagnosis/paper/sap/HalfCheetah-v4_1/record.json").read_text())
@@ -377,7 +363,6 @@ def test_diagnosis_table_reads_the_committed_records():
 def test_tuning_table_from_a_journal(tmp_path):
     import optuna
 
-    from benchmarks import tuning
     from sb3_sap.zoo import sample_sap_params
 
     journal = tmp_path / "study.log"
@@ -389,30 +374,32 @@ def test_tuning_table_from_a_journal(tmp_path):
         trial.report(value - 1, 1)
         study.tell(trial, value)
     study.ask()  # one still running
-    lines = tuning.table(tuning.load_study(journal, "s"))
-    assert lines[0] == "Trials: 1 running, 2 complete"
+    lines = tables.tuning(str(journal), "s")
+    assert "Trials: 1 running, 2 complete" in lines
     rows = [line for line in lines if line.startswith("| ") and not line.startswith("| trial")]
     # Best first, with its intermediate evaluation and SAP's own keyword arguments.
     assert rows[0].startswith("| 1 | 7 | 6 |") and "n_particles" in rows[0] and "batch_size" in rows[0]
 
 
-def test_goal_table_from_the_tiny_grid(tiny_grid, tmp_path):
-    from benchmarks import goal
-
+def test_against_sac_table_from_the_tiny_grid(tiny_grid, tmp_path):
     folder, _ = tiny_grid
-    # SAP's records apart from SAC's (a candidate's folder) give the same row.
+
+    def rows(lines: list[str]) -> list[str]:
+        return [line for line in lines if line.startswith("| ")]
+
+    # SAP's records apart from SAC's (a candidate's folder) give the same rows.
     shutil.copytree(folder / "sap", tmp_path / "sap")
-    assert goal.table(tmp_path, 200, envs=(ENV,), sac_records=folder) == goal.table(folder, 200, envs=(ENV,))
+    apart = tables.against_sac(str(tmp_path), 200, [ENV], sac_records=str(folder))
+    assert rows(apart) == rows(tables.against_sac(str(folder), 200, [ENV]))
     returns = final_returns(folder)
-    lines = goal.table(folder, 200, envs=(ENV,))
-    (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
+    (row,) = [line for line in rows(apart) if line.startswith(f"| {ENV} |")]
     sac, sap = (np.mean([returns[(algo, seed)] for seed in (0, 1)]) for algo in ("sac", "sap"))
     assert f"| {sac:.0f} | {sap:.0f} | {sap - sac:+.0f} |" in row
     assert row.startswith(f"| {ENV} | its own entry |")
-    assert goal.entry_kind("HalfCheetah-v4") == "tuned on this task"
-    assert goal.entry_kind("Hopper-v4") == goal.entry_kind("Reacher-v4") == "default entry, not tuned on this task"
+    assert tables.entry_kind("HalfCheetah-v4") == "tuned on this task"
+    assert tables.entry_kind("Hopper-v4") == tables.entry_kind("Reacher-v4") == "default entry, not tuned on this task"
     # A budget no run was made with is reported missing, not compared.
-    assert goal.table(folder, 300, envs=(ENV,))[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
+    assert tables.against_sac(str(folder), 300, [ENV])[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
 
 
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
@@ -438,25 +425,22 @@ def test_a_run_without_an_evaluation_is_not_finished(tmp_path):
     assert not list(tmp_path.glob("sap/*/record.json"))
 
 
-def test_throughput_labels_come_from_the_runs(monkeypatch):
+def test_throughput_labels_come_from_the_runs(monkeypatch, tmp_path):
     import argparse
-    from concurrent.futures import ThreadPoolExecutor
 
-    from benchmarks import throughput
-
-    # A small SAP on Pendulum-v1 with its own particle interval and warm-up, on a CPU where "auto" is float32.
-    small = {"n_particles": 8, "batch_size": 16, "particle_update_interval": 7, "learning_starts": 2000}
-    monkeypatch.setattr(throughput, "PAPER_HYPERPARAMS", {**small, "policy_kwargs": {"net_arch": [16]}})
-    monkeypatch.setattr(throughput, "ENV_ID", "Pendulum-v1")
-    monkeypatch.setattr(throughput, "resolve_precision", lambda precision, device: ("float32", "no AMX"))
-    text = "\n".join(throughput.profile(argparse.Namespace()))
+    # A small SAP on Pendulum-v1 with its own particle interval, on a CPU where "auto" is float32.
+    small = {"n_particles": 8, "batch_size": 16, "particle_update_interval": 7, "policy_kwargs": {"net_arch": [16]}}
+    monkeypatch.setattr(measure, "PAPER_HYPERPARAMS", small)
+    monkeypatch.setattr(measure, "CHEETAH", "Pendulum-v1")
+    monkeypatch.setattr(measure, "resolve_precision", lambda precision, device: ("float32", "no AMX"))
+    measure.profile(argparse.Namespace(out=tmp_path), tmp_path)
+    text = "\n".join(tables.measured(str(tmp_path / "throughput.profile.json")))
     header = next(line for line in text.splitlines() if line.startswith("| phase (ms) |"))
     float32, bf16, _ = (cell.strip() for cell in header.strip("|").split("|")[1:])
     assert "auto" in float32 and "auto" not in bf16 and "default" not in bf16, f"auto picks float32 here:\n{text}"
     assert "every 7 gradient steps" in text and "every 100" not in text, text
-    # The returns' warm-up is the configuration's, not a fixed 10k.
-    monkeypatch.setattr(throughput, "ProcessPoolExecutor", ThreadPoolExecutor)
-    monkeypatch.setattr(throughput, "seeded_return", lambda *args: 0.0)
-    options = argparse.Namespace(workers=1, seeds=[0], cheetah_seeds=[0], cheetah_steps=3000)
-    text = "\n".join(throughput.returns(options))
-    assert "3000 steps (2,000 of them warm-up)" in text and "10k" not in text, text
+
+
+@pytest.mark.slow
+def test_the_committed_results_are_what_their_records_give():
+    assert report.differences() == [], "run python -m benchmarks all, and commit what it rewrites"

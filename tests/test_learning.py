@@ -2,7 +2,7 @@
 
 import pytest
 
-from sb3_sap.evaluation import sap_hyperparams, train_and_evaluate
+from sb3_sap.quickstart import sap_hyperparams, train_and_evaluate
 
 # 10,000 steps of training: the slowest test of the suite.
 pytestmark = pytest.mark.slow

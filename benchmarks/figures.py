@@ -1,0 +1,247 @@
+"""The figures of benchmark.md from the runs' records: learning curves, particle diversity, rliable's aggregate.
+
+Each function draws what the records hold and says what they lack; :mod:`benchmarks.report` puts the sections
+together. Nothing here trains.
+"""
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from functools import partial
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; no display on a cluster node or in CI
+import numpy as np
+from matplotlib import pyplot as plt
+from rliable import library as rly
+from rliable import metrics, plot_utils
+
+from benchmarks.common import REGENERATE, RESULTS, marked, shown
+from benchmarks.protocol import ABLATION, BASELINES, CHEETAH, PARTICLE_COUNTS, PROTOCOL, entry_values, variant_spec
+from benchmarks.records import (
+    REFERENCE_SOURCE,
+    Run,
+    curve,
+    describe,
+    diagnostics_curve,
+    label,
+    n_particles,
+    normalised_scores,
+    random_score,
+    reference,
+)
+
+Groups = dict[tuple[str, str], list[Run]]
+# Fig. 3c and 3d of the paper: SAP against the baselines on these two tasks.
+FIG3CD = {"Swimmer-v4": "fig3c", CHEETAH: "fig3d"}
+
+
+def save_figure(fig: plt.Figure, path: Path, runs: list[Run], shade: str = "± 1 std over seeds") -> None:
+    steps = sorted({run.record["n_timesteps"] for run in runs if run.record["n_timesteps"]})
+    seeds = sorted({run.record["seed"] for run in runs})
+    footer = f"budget {', '.join(f'{s:,}' for s in steps)} steps; seeds {seeds}; shade: {shade}; {REGENERATE}"
+    fig.text(0.01, -0.06, footer, fontsize=7, ha="left", va="top")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def plot_curves(
+    ax: plt.Axes, groups: Groups, folders: list[str], env_id: str, labels: dict[str, str] | None = None
+) -> list[Run]:
+    """
+    Each folder's evaluation return over training: mean over seeds, shaded ± one std.
+
+    :param labels: legend names that replace ``records.label``'s for some folders
+    """
+    labels = labels or {}
+    used = []
+    for folder in dict.fromkeys(folders):
+        runs = groups.get((folder, env_id))
+        if not runs:
+            continue
+        steps, mean, std = curve(runs)
+        ax.plot(steps, mean, label=f"{labels.get(folder, label(folder))} ({len(runs)})")
+        ax.fill_between(steps, mean - std, mean + std, alpha=0.2)
+        used += runs
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("evaluation return")
+    ax.set_title(env_id)
+    if used:
+        ax.legend(fontsize=7, title="algorithm (seeds)", title_fontsize=7)
+    return used
+
+
+def curves_figure(
+    groups: Groups, folders: list[str], env_id: str, path: Path, title: str = "", labels: dict[str, str] | None = None
+) -> list[Run]:
+    fig, ax = plt.subplots(figsize=(6, 4))
+    runs = plot_curves(ax, groups, folders, env_id, labels)
+    ax.set_title(f"{title}: {env_id}")
+    if runs:
+        save_figure(fig, path, runs)
+    plt.close(fig)
+    return runs
+
+
+def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
+    """Fig. 1: mean distance between particles and close pairs (% of pairs) over training."""
+    folders = [folder for folder, env in groups if env == env_id and folder.startswith("sap")]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    used = []
+    for folder in folders:
+        runs = groups[(folder, env_id)]
+        resampling = runs[0].record["config"].get("resampling", "random")
+        name = f"{label(folder)} (resampling: {resampling}, {len(runs)})"
+        n_pairs = n_particles(runs[0]) * (n_particles(runs[0]) - 1) / 2
+        for ax, key, scale in zip(axes, ("particle_mean_distance", "particle_close_pairs"), (1.0, 100 / n_pairs), strict=True):
+            found = diagnostics_curve(runs, f"train/{key}")
+            if found is None:
+                continue
+            steps, mean, std = found
+            ax.plot(steps, mean * scale, label=name)
+            ax.fill_between(steps, (mean - std) * scale, (mean + std) * scale, alpha=0.2)
+            used += runs if key == "particle_mean_distance" else []
+    axes[0].set_ylabel("mean distance between particle means")
+    axes[1].set_ylabel("close pairs (% of pairs, distance < d_min)")
+    for ax in axes:
+        ax.set_xlabel("environment steps")
+        if ax.get_lines():
+            ax.legend(fontsize=7)
+    fig.suptitle(f"Particle diversity over training: {env_id}")
+    if used:
+        save_figure(fig, path, used)
+    plt.close(fig)
+    return used
+
+
+@contextmanager
+def global_numpy_seed(seed: int) -> Iterator[None]:
+    """
+    Seed numpy's global generator for the block, then put back the caller's state.
+
+    rliable's ``StratifiedBootstrap`` draws its resamples from the global generator and ignores its ``random_state``,
+    so only this keeps the committed intervals the same from one regeneration to the next.
+    """
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str]:
+    """rliable's IQM and mean of normalised scores with 95% stratified bootstrap intervals, and the profile."""
+    folders = [folder for folder in ("sap", *BASELINES) if any((folder, env) in groups for env in envs)]
+    scores, tasks, notes = normalised_scores(groups, folders, envs)
+    lines = [
+        "Normalised score: (final return - random) / (reference - random). The random score is the mean return of "
+        "the benchmark's own random-policy runs; the reference is " + REFERENCE_SOURCE + ":",
+        "",
+        "| task | random (measured) | reference | reference source |",
+        "|---|---|---|---|",
+    ]
+    for env_id in envs:
+        found, low = reference(env_id), random_score(groups, env_id)
+        lines.append(
+            f"| {env_id} | {'-' if low is None else f'{low:.1f}'} | {'-' if found is None else found[0]} | "
+            f"{'-' if found is None else found[1]} |"
+        )
+    lines.append("")
+    if not scores:
+        return [*lines, "Missing: no algorithm has runs on a task with a random score and a reference.", *notes]
+
+    def iqm_and_mean(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
+
+    with global_numpy_seed(0):
+        points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps)
+    lines += [
+        f"Tasks: {', '.join(tasks)}; {reps:,} stratified bootstrap samples.",
+        "",
+        "| algorithm | IQM [95% CI] | mean [95% CI] | runs x tasks |",
+        "|---|---|---|---|",
+    ]
+    for name, point in points.items():
+        low, high = intervals[name]
+        lines.append(
+            f"| {name} | {point[0]:.2f} [{low[0]:.2f}, {high[0]:.2f}] | {point[1]:.2f} [{low[1]:.2f}, {high[1]:.2f}] | "
+            f"{scores[name].shape[0]} x {scores[name].shape[1]} |"
+        )
+    runs = [run for folder in folders for env in tasks for run in groups.get((folder, env), [])]
+    fig, _ = plot_utils.plot_interval_estimates(points, intervals, metric_names=["IQM", "Mean"], algorithms=list(points))
+    save_figure(fig, out / "figures" / "aggregate.png", runs, shade="95% stratified bootstrap CI")
+    every = np.concatenate([s.ravel() for s in scores.values()])
+    taus = np.linspace(min(0.0, every.min()), max(1.2, every.max()), 61)
+    with global_numpy_seed(0):
+        profiles, profile_cis = rly.create_performance_profile(scores, taus, reps=reps)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    plot_utils.plot_performance_profiles(profiles, taus, performance_profile_cis=profile_cis, ax=ax)
+    ax.legend(handles=ax.get_lines()[: len(profiles)], labels=list(profiles), fontsize=7)
+    save_figure(fig, out / "figures" / "performance_profile.png", runs, shade="95% stratified bootstrap CI")
+    return [*lines, *([""] + [f"Left out: {note}" for note in notes] if notes else [])]
+
+
+def figure_section(title: str, name: str, runs: list[Run], wanted: str) -> list[str]:
+    if not runs:
+        return [f"### {title}", "", f"Missing: no records of {wanted}.", ""]
+    return [f"### {title}", "", f"![{title}](figures/{name}.png)", "", describe(runs), ""]
+
+
+def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
+    """:return: the report's figure sections; each figure is drawn from whatever records there are"""
+    lines: list[str] = []
+
+    def add(title: str, name: str, draw: Callable[[Path], list[Run]], wanted: str) -> None:
+        lines.extend(figure_section(title, name, draw(out / "figures" / f"{name}.png"), wanted))
+
+    for env_id in envs:
+        add(
+            f"Fig. 1: particle diversity, {env_id}",
+            f"fig1_{env_id}",
+            partial(particles_figure, groups, env_id),
+            f"SAP on {env_id}",
+        )
+    variant_envs = [env for env, protocol in PROTOCOL.items() if protocol["variants"]]
+    variant_envs += [
+        env for env in envs if env not in variant_envs and any(f.startswith("sap-") for f, e in groups if e == env)
+    ]
+    for env_id in variant_envs:
+        ablation = [variant_spec(env_id, variant)[0] for variant in ABLATION]
+        counts = [variant_spec(env_id, variant)[0] for variant in PARTICLE_COUNTS]
+        # Not the authors' settings: at a short budget those barely learn (benchmarks/results/diagnosis.md), and a
+        # user's run starts from the entry.
+        entry = entry_values(env_id)
+        draw = partial(curves_figure, groups, ablation, env_id, title="Ablation")
+        add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
+        # The entry's own N beside the paper's three counts shows the trend from the default, once there is one.
+        shown_counts = [*counts, "sap"] if any(groups.get((folder, env_id)) for folder in counts) else counts
+        entry_label = {"sap": f"SAP N={entry.get('n_particles')} (sap.yml)"}
+        draw = partial(curves_figure, groups, shown_counts, env_id, title="Number of particles", labels=entry_label)
+        add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
+        lines += [
+            f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry "
+            f"(N = {entry.get('n_particles')}, d_min {entry.get('d_min')}, resampling {entry.get('resampling')!r}), "
+            'so "sap" is the entry itself and every particle count keeps the entry\'s d_min.',
+            "",
+        ]
+    for env_id in [*FIG3CD, *(env for env in envs if env not in FIG3CD)]:
+        figure = FIG3CD.get(env_id)
+        title = f"Fig. {figure[3:]}: SAP against the baselines" if figure else "SAP against the baselines"
+        draw = partial(curves_figure, groups, ["sap", *BASELINES], env_id, title=title)
+        add(f"{title}, {env_id}", f"{figure or 'curves'}_{env_id}", draw, f"SAP or a baseline on {env_id}")
+    return lines
+
+
+def readme_figures(runs: list[Run]) -> list[str]:
+    """:return: Fig. 3c/d (drawn where ``runs`` has a task of them), with image paths from the repository root"""
+    found = [f"{name}_{env}" for env, name in FIG3CD.items() if any(run.record["env_id"] == env for run in runs)]
+    body = [f"![{name}]({shown(RESULTS)}/figures/{name}.png)" for name in found]
+    body = (
+        [*body, "", describe(runs)]
+        if found
+        else ["Fig. 3c/d: missing (no records of SAP or a baseline on Swimmer-v4 or HalfCheetah-v4)."]
+    )
+    return ["## Fig. 3c/d for the README (paths from the repository root)", "", *marked("fig3cd", body)]

@@ -1,0 +1,360 @@
+"""Re-measure the timings of ``benchmarks/results`` into measurement records; ``python -m benchmarks all`` renders them.
+
+Usage: ``python -m benchmarks.measure {speed,profile,cost-rates,export,startup} [options]``. Measure on an otherwise
+idle machine: a second busy core changes a rate by up to 4x.
+
+- ``speed``: steps/s of SAC, TD3, DDPG and SAP (its defaults, the paper's configuration and the speed options),
+  and predict() latency, on HalfCheetah-v4.
+- ``profile``: where one step of the paper's configuration (N = 128) goes, phase by phase.
+- ``cost-rates``: steps/s of every kind of run of the paper's protocol, which ``cost.md`` prices.
+- ``export``: size and one-observation latency of SAP's exported policy next to SAC's exported actor.
+- ``startup``: what the rl-zoo3 start-up hook costs a Python process that never uses rl-zoo3.
+
+Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
+entry), lives in one process with one torch thread, and is first run past ``learning_starts`` (lowered: it only
+delays the timed part). Then the models take turns, so that a slow phase of the machine falls on all of them; a
+figure is the median over rounds. Training studies are not measured here: they are runs of :mod:`benchmarks.run`.
+"""
+
+import argparse
+import py_compile
+import shutil
+import statistics
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
+from torch import nn
+
+from benchmarks.common import RESULTS, command_line, machine_description, write_measurement
+from benchmarks.protocol import CHEETAH
+from benchmarks.tables import run_kinds
+from benchmarks.training import RunSpec, zoo_manager
+from sb3_sap import PAPER_HYPERPARAMS, SAP
+from sb3_sap.sap.precision import resolve_precision
+
+MEASUREMENTS = RESULTS / "measurements"
+ROOT = Path(__file__).resolve().parents[1]
+OFF_POLICY_SLICE = 50  # steps of one timed slice off-policy; on-policy, one rollout and its update
+
+
+def provenance(setting: str) -> list[str]:
+    """:return: the lines before a measured table: the command, the machine and the setting"""
+    return [f"Command: `{command_line()}`  ", f"Machine: {machine_description()}  ", setting, ""]
+
+
+def build(algo: str, hyperparams: dict[str, Any], learning_starts: int, folder: Path) -> BaseAlgorithm:
+    """:return: the model :mod:`benchmarks.run` would train on HalfCheetah-v4 with these overrides, seed 0"""
+    from rl_zoo3.utils import ALGOS
+
+    hyperparams = dict(hyperparams)
+    if issubclass(ALGOS[algo], OffPolicyAlgorithm):
+        hyperparams["learning_starts"] = learning_starts
+    spec = RunSpec(algo, CHEETAH, 0, budget=None, eval_freq=0, eval_episodes=1, hyperparams=hyperparams)
+    model, _ = zoo_manager(spec, folder).setup_experiment()
+    return model
+
+
+def slice_steps(model: BaseAlgorithm) -> int:
+    """:return: the steps of one timed slice: whole rollouts for an on-policy model, so that its update is timed"""
+    return OFF_POLICY_SLICE if isinstance(model, OffPolicyAlgorithm) else model.n_steps * model.n_envs  # type: ignore[attr-defined]
+
+
+def timed(args: argparse.Namespace, folder: Path, kinds: dict[str, tuple[str, dict[str, Any]]]) -> tuple[dict, dict, str]:
+    """
+    Build each kind of model, run it past its warm-up and one slice (torch.compile compiles there), then time the
+    models in turn: in each round, every model trains for at least ``--seconds``, in whole slices.
+
+    :param kinds: the models' algorithms and overrides of the file, by name
+    :return: the models, each one's steps/s per round, and the setting in words
+    """
+    models = {
+        name: build(algo, params, args.learning_starts, folder / str(i))
+        for i, (name, (algo, params)) in enumerate(kinds.items())
+    }
+    for name, model in models.items():
+        model.learn((args.learning_starts if isinstance(model, OffPolicyAlgorithm) else 0) + slice_steps(model))
+        print(f"warmed up {name}", flush=True)
+    rates: dict[str, list[float]] = {name: [] for name in models}
+    for round_index in range(args.rounds):
+        for name, model in models.items():
+            steps, start = 0, time.perf_counter()
+            while (elapsed := time.perf_counter() - start) < args.seconds or not steps:
+                model.learn(slice_steps(model), reset_num_timesteps=False)
+                steps += slice_steps(model)
+            rates[name].append(steps / elapsed)
+        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+    setting = (
+        f"{CHEETAH}, seed 0, one process, models in turn: {args.rounds} rounds of at least {args.seconds:g} s of "
+        f"training per model, after a warm-up of {args.learning_starts} steps (off-policy) and one slice. "
+        "Figures are medians over rounds."
+    )
+    return models, rates, setting
+
+
+def rate_cells(rates: list[float], reference: float | None) -> list[str]:
+    """:return: median, min and max steps/s and the median's ratio to ``reference``"""
+    median = statistics.median(rates)
+    ratio = f"{median / reference:.2f}x" if reference else "-"
+    return [f"{median:.1f}", f"{min(rates):.1f}", f"{max(rates):.1f}", ratio]
+
+
+def median_ms(call: Callable[[], Any], calls: int, warm: int = 5) -> float:
+    """:return: the median wall time of ``call`` in milliseconds, after ``warm`` calls"""
+    for _ in range(warm):
+        call()
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        call()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times) * 1e3
+
+
+def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
+    """:return: the models of the speed table: the peers, SAP's entry and the paper's configuration with each option"""
+    auto, _ = resolve_precision("auto", th.device("cpu"))
+    paper = dict(PAPER_HYPERPARAMS)
+    n = paper["n_particles"]
+    return {
+        "SAC": ("sac", {}),
+        "TD3": ("td3", {}),
+        "DDPG": ("ddpg", {}),
+        f"SAP defaults (N=8, auto: {auto})": ("sap", {}),
+        "SAP defaults, float32": ("sap", {"target_precision": "float32"}),
+        "SAP defaults, alpha fixed at 0.073": ("sap", {"ent_coef": 0.073}),
+        f"SAP paper N={n} (auto: {auto})": ("sap", paper),
+        f"SAP paper N={n} float32": ("sap", {**paper, "target_precision": "float32"}),
+        f"SAP paper N={n} float32 compile": ("sap", {**paper, "target_precision": "float32", "compile_target": True}),
+        f"SAP paper N={n} bf16 compile": ("sap", {**paper, "target_precision": "bfloat16", "compile_target": True}),
+        f"SAP paper N={n} K={n // 4} (auto)": ("sap", {**paper, "target_subset": n // 4}),
+        "SAP paper N=64 (auto)": ("sap", {**paper, "n_particles": 64}),
+        "SAP paper N=16 (auto)": ("sap", {**paper, "n_particles": 16}),
+    }
+
+
+def speed(args: argparse.Namespace, folder: Path) -> None:
+    models, rates, setting = timed(args, folder, speed_variants())
+    rows = []
+    for name, model in models.items():
+        obs = model.observation_space.sample()
+        batch = np.stack([model.observation_space.sample() for _ in range(256)])
+        latency = [
+            median_ms(lambda m=model, o=obs: m.predict(o, deterministic=True), 300),
+            median_ms(lambda m=model, b=batch: m.predict(b, deterministic=True), 50),
+        ]
+        rows.append(
+            [name, *rate_cells(rates[name], statistics.median(rates["SAC"])), f"{latency[0]:.3f}", f"{latency[1]:.2f}"]
+        )
+    columns = ["model", "steps/s (median)", "min", "max", "/ SAC", "predict 1 obs (ms)", "predict 256 obs (ms)"]
+    write_measurement(args.out / "throughput.speed.json", provenance(setting), columns, rows, [])
+
+
+def column_label(model: SAP) -> str:
+    """:return: the precision and compilation a model runs, and whether that precision is what "auto" picks here"""
+    precision = "bf16" if model.target_precision_ == "bfloat16" else str(model.target_precision_)
+    auto, _ = resolve_precision("auto", model.device)
+    default = ", auto's choice here" if model.target_precision_ == auto else ""
+    return f"{precision} ({'compiled' if model.compile_target else 'eager'}{default})"
+
+
+def profile(args: argparse.Namespace, folder: Path) -> None:
+    """Where one step of the paper's configuration goes: each phase of ``train()`` and of acting, timed on its own."""
+    options = ({"target_precision": "float32"}, {"target_precision": "bfloat16"})
+    options += ({"target_precision": "bfloat16", "compile_target": True},)
+    columns, headers = [], []
+    for i, option in enumerate(options):
+        model = build("sap", {**PAPER_HYPERPARAMS, **option}, 200, folder / str(i))
+        assert isinstance(model, SAP)
+        model.learn(400)
+        headers.append(column_label(model))
+        data, obs = model.replay_buffer.sample(model.batch_size), model.observation_space.sample()
+
+        def critic_step(model: SAP = model, data: Any = data) -> None:
+            target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma)
+            loss = sum(((q - target) ** 2).mean() for q in model.critic(data.observations, data.actions))
+            model.critic.optimizer.zero_grad()
+            assert isinstance(loss, th.Tensor)
+            loss.backward()
+            model.critic.optimizer.step()
+
+        start = time.perf_counter()
+        model.learn(300, reset_num_timesteps=False)
+        column = {"whole env step (learn(300) / 300)": (time.perf_counter() - start) / 300 * 1e3}
+        phases = {
+            "soft target (B x N Q_target)": lambda m=model, d=data: m.soft_target(
+                d.rewards, d.dones, d.next_observations, m.gamma
+            ),
+            "critic update, target included": critic_step,
+            "acting: predict(1 obs)": lambda m=model, o=obs: m.predict(o),
+            f"particle step (every {model.particle_update_interval} steps)": lambda m=model, d=data: m._update_particles(
+                d.observations
+            ),
+        }
+        columns.append(column | {name: median_ms(phase, 50) for name, phase in phases.items()})
+    interval = model.particle_update_interval
+    setting = (
+        f"Median over 50 calls of each phase, after warm-up; the particle step runs once every {interval} gradient steps,"
+        f"\nso its share per environment step is 1/{interval} of its time."
+    )
+    rows = [[name, *(f"{column[name]:.2f}" for column in columns)] for name in columns[0]]
+    write_measurement(args.out / "throughput.profile.json", provenance(setting), ["phase (ms)", *headers], rows, [])
+
+
+def cost_rates(args: argparse.Namespace, folder: Path) -> None:
+    kinds = {name: kind for name, kind in run_kinds().items() if not args.only or name in args.only}
+    _, rates, setting = timed(args, folder, {name: (algo, overrides) for name, (algo, overrides, _) in kinds.items()})
+    reference = statistics.median(rates["sac"]) if "sac" in rates else None
+    rows = []
+    for name, (_, overrides, _) in kinds.items():
+        shown_overrides = ", ".join(f"{key}={value}" for key, value in overrides.items()) or "-"
+        rows.append([name, shown_overrides, *rate_cells(rates[name], reference)])
+    columns = ["run", "overrides of its file", "steps/s (median)", "min", "max", "/ SAC"]
+    write_measurement(args.out / "cost.cost-rates.json", provenance(setting), columns, rows, [])
+
+
+class SACDeterministicActor(nn.Module):
+    """SAC's actor, deterministic, mapped to the env's bounds: what SB3's export guide describes."""
+
+    def __init__(self, model: BaseAlgorithm) -> None:
+        super().__init__()
+        self.actor = model.policy.actor
+        self.register_buffer("low", th.as_tensor(model.action_space.low))
+        self.register_buffer("high", th.as_tensor(model.action_space.high))
+
+    def forward(self, observation: th.Tensor) -> th.Tensor:
+        # The deterministic action is tanh of the Gaussian's mean; building the distribution would not export.
+        mean_actions, _, _ = self.actor.get_action_dist_params(observation)
+        return self.low + 0.5 * (th.tanh(mean_actions) + 1.0) * (self.high - self.low)
+
+
+def export(args: argparse.Namespace, folder: Path) -> None:
+    """SAP's exported policy (the paper's configuration) next to SAC's exported actor, weights as initialised."""
+    import onnxruntime as ort
+
+    from sb3_sap.export import export_onnx, export_torchscript
+
+    sap, sac = build("sap", PAPER_HYPERPARAMS, 0, folder / "sap"), build("sac", {}, 0, folder / "sac")
+    actor_arch = sac.policy.net_arch["pi"] if isinstance(sac.policy.net_arch, dict) else sac.policy.net_arch
+    obs = sap.observation_space.sample()[None].astype(np.float32)
+    actor = SACDeterministicActor(sac).eval()
+    th.onnx.export(
+        actor, (th.as_tensor(obs),), str(folder / "sac.onnx"), input_names=["observation"], dynamo=True, external_data=False
+    )
+    th.jit.trace(actor, (th.as_tensor(obs),)).save(str(folder / "sac.pt"))
+    graphs = {
+        f"SAP (N = {sap.n_particles}, Q {'-'.join(map(str, sap.policy.net_arch))})": (
+            export_onnx(sap, folder / "sap.onnx"),
+            export_torchscript(sap, folder / "sap.pt"),
+            sum(p.numel() for p in sap.critic.parameters()) + 2 * sap.particles.means.numel(),
+        ),
+        f"SAC actor ({'-'.join(map(str, actor_arch))})": (
+            folder / "sac.onnx",
+            folder / "sac.pt",
+            sum(p.numel() for p in sac.policy.actor.parameters()),
+        ),
+    }
+    rows = []
+    for name, (onnx_path, script_path, n_params) in graphs.items():
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = 1
+        session = ort.InferenceSession(str(onnx_path), options, providers=["CPUExecutionProvider"])
+        scripted, input_name = th.jit.load(str(script_path)), session.get_inputs()[0].name
+        with th.no_grad():
+            script_us = median_ms(lambda f=scripted: f(th.as_tensor(obs)), 2000, warm=100) * 1e3
+        onnx_us = median_ms(lambda s=session, i=input_name: s.run(None, {i: obs}), 2000, warm=100) * 1e3
+        sizes = [path.stat().st_size / 1024 for path in (onnx_path, script_path)]
+        rows.append([name, f"{n_params:,}", f"{sizes[0]:.0f}", f"{onnx_us:.0f}", f"{sizes[1]:.0f}", f"{script_us:.0f}"])
+    columns = [
+        "policy",
+        "parameters in the graph",
+        "ONNX (KiB)",
+        "ONNX latency (us)",
+        "TorchScript (KiB)",
+        "TorchScript latency (us)",
+    ]
+    after = [
+        "",
+        "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i)), so it is larger than",
+        "SAC's actor; the parameter count of SAP includes the particle means and stds it was trained with.",
+    ]
+    setting = "One observation, 1 thread; median of 2,000 calls after 100 warm-up calls."
+    write_measurement(args.out / "export.export.json", provenance(setting), columns, rows, after)
+
+
+def make_venv(folder: Path, with_hook: bool) -> Path:
+    """:return: the interpreter of a bare virtual environment, with or without sb3-sap's two start-up files"""
+    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
+    python = folder / "bin" / "python"
+    query = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
+    purelib = Path(subprocess.run([str(python), "-c", query], check=True, capture_output=True, text=True).stdout.strip())
+    if with_hook:
+        for name in ("sb3_sap_zoo.pth", "sb3_sap_zoo_hook.py"):
+            shutil.copy(ROOT / name, purelib / name)
+        py_compile.compile(str(purelib / "sb3_sap_zoo_hook.py"), doraise=True)  # as pip does on install
+    return python
+
+
+def startup(args: argparse.Namespace, folder: Path) -> None:
+    """``python -c pass`` in two bare virtual environments, one with the hook, timed in alternation."""
+    pythons = {"without sb3-sap": make_venv(folder / "bare", False), "with sb3-sap's hook": make_venv(folder / "hook", True)}
+    times: dict[str, list[float]] = {name: [] for name in pythons}
+    for _ in range(args.runs + 1):  # the first round warms the file cache
+        for name, python in pythons.items():
+            start = time.perf_counter()
+            subprocess.run([str(python), "-c", "pass"], check=True)
+            times[name].append(time.perf_counter() - start)
+    hooked = str(pythons["with sb3-sap's hook"])
+    query = "import sys; print(sorted(m for m in ('torch', 'rl_zoo3', 'sb3_sap') if m in sys.modules))"
+    modules = subprocess.run([hooked, "-c", query], check=True, capture_output=True, text=True).stdout.strip()
+    importtime = subprocess.run([hooked, "-X", "importtime", "-c", "pass"], capture_output=True, text=True).stderr
+    hook_line = next(line for line in importtime.splitlines() if "sb3_sap_zoo_hook" in line)
+    medians = {name: statistics.median(found[1:]) * 1e3 for name, found in times.items()}
+    rows = [[name, f"{ms:.1f}"] for name, ms in medians.items()]
+    without, with_hook = medians.values()
+    rows.append(["difference", f"{with_hook - without:+.1f}"])
+    after = [
+        "",
+        f"Heavy modules imported at start-up with the hook: {modules} (torch, rl_zoo3 and sb3_sap stay unimported).  ",
+        f"`-X importtime` of the hook (self us, cumulative us, module): `{hook_line.split(':', 1)[1].strip()}`",
+    ]
+    setting = f"Platform {sysconfig.get_platform()}; median of {args.runs} alternating runs of `python -c pass`."
+    write_measurement(
+        args.out / "startup.startup.json", provenance(setting), ["site-packages", "median start-up (ms)"], rows, after
+    )
+
+
+MEASURES = {"speed": speed, "profile": profile, "cost-rates": cost_rates, "export": export, "startup": startup}
+
+
+def main(argv: list[str] | None = None) -> None:
+    """:param argv: command-line arguments"""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("measure", choices=list(MEASURES))
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--seconds", type=float, default=3.0, help="least training time of a model in a round")
+    parser.add_argument("--learning-starts", type=int, default=1000)
+    parser.add_argument("--only", nargs="+", help="cost-rates: only these kinds of run (folder names, e.g. sac sap-n16)")
+    parser.add_argument("--runs", type=int, default=60, help="startup: alternating runs")
+    parser.add_argument("--out", type=Path, default=MEASUREMENTS, help="the folder of the measurement records")
+    args = parser.parse_args(argv)
+    threads = th.get_num_threads()
+    th.set_num_threads(1)  # as each run of benchmarks.run has; two threads beside a busy core can run 50x slower
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            MEASURES[args.measure](args, Path(tmp))
+    finally:
+        th.set_num_threads(threads)
+
+
+if __name__ == "__main__":
+    main()

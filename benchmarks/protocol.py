@@ -1,0 +1,70 @@
+"""The benchmark's protocol, defined once: tasks, seeds, algorithms, SAP's variants and the budget rule.
+
+:mod:`benchmarks.run` builds its grids from it, :mod:`benchmarks.training` applies its budget rule, and the report
+(:mod:`benchmarks.report`) lists what the records lack against it.
+"""
+
+import inspect
+from typing import Any
+
+from sb3_sap import SAP
+from sb3_sap.hyperparams import load_hyperparams
+
+# The paper's task for the ablation, the particle counts and every timing of one process.
+CHEETAH = "HalfCheetah-v4"
+ALGOS = ("sap", "ddpg", "td3", "sac", "ppo", "trpo", "tqc", "crossq", "random")
+BASELINES = tuple(algo for algo in ALGOS if algo not in ("sap", "random"))
+AUTHORS_SEEDS = (0, 10, 20, 30, 40)
+# The paper's Fig. 2 ablation and Fig. 3a/b particle counts; "default" is hyperparams/sap.yml as it is.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "fixed": {"particle_update": "none", "resampling": "none"},
+    "grad": {"particle_update": "naive", "resampling": "none"},
+    "grad+res": {"particle_update": "naive", "resampling": "random"},
+    "sap": {"particle_update": "weighted", "resampling": "random"},
+    "n16": {"n_particles": 16},
+    "n64": {"n_particles": 64},
+    "n128": {"n_particles": 128},
+}
+VARIANT_FOLDERS = {"fixed": "sap-fixed", "grad": "sap-grad", "grad+res": "sap-grad-res", "sap": "sap-weighted-res"}
+ABLATION = ("fixed", "grad", "grad+res", "sap")
+PARTICLE_COUNTS = ("n16", "n64", "n128")
+# The budget rule: below a task's n_timesteps, every off-policy algorithm's warm-up (learning_starts, and SAP's
+# warmup_steps) is capped at a tenth of the budget.
+LEARNING_STARTS_FRACTION = 10
+# The short protocol of the committed records: seeds and budget per task, the SAP variants on HalfCheetah-v4.
+PROTOCOL: dict[str, dict[str, Any]] = {
+    "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": None, "variants": ()},
+    "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": ()},
+    CHEETAH: {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": tuple(v for v in VARIANTS if v != "default")},
+}
+# The paper's own protocol, which benchmarks/results/cost.md prices: 1M steps, the authors' five seeds, these tasks
+# for every algorithm, HalfCheetah-v4 alone for the variants.
+PAPER_STEPS = 1_000_000
+PAPER_TASKS = ("Swimmer-v4", CHEETAH)
+PAPER_VARIANTS = tuple(v for v in VARIANTS if v != "default")
+
+
+def warm_up_cap(budget: int) -> int:
+    """:return: the most warm-up steps the budget rule allows a run of ``budget`` steps"""
+    return budget // LEARNING_STARTS_FRACTION
+
+
+def entry_values(env_id: str) -> dict[str, Any]:
+    """:return: SAP's keyword arguments for the task: sap.yml's entry, and SAP's defaults where it is silent"""
+    defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
+    return {**defaults, **load_hyperparams(env_id)}
+
+
+def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
+    """
+    :param env_id: the task
+    :param variant: a key of ``VARIANTS``
+    :return: the variant's algorithm folder and its overrides. A variant that changes nothing in sap.yml's
+        entry for the task is the plain ``sap`` run (e.g. ``n128`` on Walker2d-v4), so it runs once.
+    """
+    overrides = VARIANTS[variant]
+    entry = entry_values(env_id)
+    if all(entry.get(key) == value for key, value in overrides.items()):
+        return "sap", {}
+    return VARIANT_FOLDERS.get(variant, f"sap-{variant}"), dict(overrides)

@@ -1,0 +1,130 @@
+"""Every table of ``benchmarks/results``, declared once: which file and section, which kind, from which records.
+
+:mod:`benchmarks.report` reads this list and writes each section; a file's text outside its sections (headings,
+written findings) is kept as it is. To add a table: make its records (``python -m benchmarks.run ... -f <folder>``,
+or ``python -m benchmarks.measure ...`` for a timing), add a :class:`Table` here, run ``python -m benchmarks all``.
+A kind is a function of :mod:`benchmarks.tables` (``benchmark`` is the report itself); its options are that
+function's keyword arguments, with folders relative to ``benchmarks/results``.
+"""
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from benchmarks.protocol import CHEETAH
+
+
+@dataclass(frozen=True)
+class Table:
+    """
+    One marked section of a results file.
+
+    :param file: the results file, relative to ``benchmarks/results``
+    :param section: the section's name (its markers ``<!-- section -->``)
+    :param kind: the function that draws it
+    :param options: that function's keyword arguments
+    :param note: a sentence after the table
+    """
+
+    file: str
+    section: str
+    kind: str
+    options: dict[str, Any] = field(default_factory=dict)
+    note: str = ""
+
+
+def measured(file: str, section: str, note: str = "") -> Table:
+    """:return: a table kept as its measurement printed it, in ``measurements/<file's stem>.<section>.json``"""
+    return Table(file, section, "measured", {"record": f"measurements/{file.removesuffix('.md')}.{section}.json"}, note)
+
+
+ENTRY_NOTE = (
+    "SAP's values: sap.yml's entry for the task, with the run's -params if any (the column says which); its default "
+    "entry was tuned on HalfCheetah-v4 alone, and its alpha rule (learned) chosen on Swimmer-v4."
+)
+
+
+def against_sac(file: str, section: str, records: str, envs: list[str], label: str | None = None) -> Table:
+    """:return: SAP's runs in ``records`` against SAC's in the main records, at 50k steps"""
+    options = {"records": records, "budget": 50_000, "envs": envs, "label": label}
+    options |= {"sac_records": "records"} if records != "records" else {}
+    return Table(file, section, "against_sac", options, ENTRY_NOTE)
+
+
+TABLES = [
+    # The report: the main table, the variants, rliable's aggregate and the figures, from the main records.
+    Table("benchmark.md", "", "benchmark", {"records": "records"}),
+    against_sac("goal.md", "sap-50000", "records", [CHEETAH, "Hopper-v4", "Swimmer-v4", "Walker2d-v4"]),
+    against_sac(
+        "defaults.md",
+        "defaults-ent_coef-0.073",
+        "defaults/ent_coef-0.073",
+        [CHEETAH, "Hopper-v4"],
+        "default entry, ent_coef 0.073",
+    ),
+    against_sac(
+        "defaults.md",
+        "defaults-ent_coef-auto",
+        "defaults/ent_coef-auto",
+        [CHEETAH, "Hopper-v4"],
+        "default entry, ent_coef auto",
+    ),
+    against_sac(
+        "swimmer.md", "swimmer-default-entry", "swimmer/default-entry", ["Swimmer-v4"], "default entry (ent_coef 0.073)"
+    ),
+    against_sac(
+        "swimmer.md", "swimmer-ent_coef-0.01", "swimmer/ent_coef-0.01", ["Swimmer-v4"], "default entry, ent_coef 0.01"
+    ),
+    against_sac(
+        "swimmer.md",
+        "swimmer-ent_coef-auto",
+        "swimmer/ent_coef-auto",
+        ["Swimmer-v4"],
+        "default entry, ent_coef auto (now the Swimmer-v4 entry)",
+    ),
+    Table("diagnosis.md", "diagnosis", "diagnosis", {"records": "diagnosis"}),
+    Table("precision.md", "precision", "precision", {"auto": "precision/auto", "float32": "precision/float32"}),
+    Table(
+        "precision.md",
+        "precision-defaults",
+        "precision",
+        {"auto": "defaults/ent_coef-auto", "float32": "precision-defaults/float32"},
+    ),
+    Table(
+        "particles.md",
+        "n128-d_min",
+        "particles",
+        {
+            "folder": "sap-n128",
+            "rows": {
+                "records": "sap.yml's entry; the Fig. 3a/b runs",
+                "particles/n128-d_min-0.548": "the authors' min_d 0.3, squared",
+            },
+            "action_dim": 6,
+        },
+    ),
+    Table(
+        "tuning.md",
+        "sap-HalfCheetah-v4-30k",
+        "tuning",
+        {"journal": "tuning/sap-HalfCheetah-v4-30k.log", "study": "sap-HalfCheetah-v4-30k"},
+    ),
+    Table("params.md", "params", "parameters"),
+    Table("cost.md", "cost", "cost", {"rates": "measurements/cost.cost-rates.json"}),
+    # Timings (python -m benchmarks.measure re-measures them) and studies made before every run went through
+    # benchmarks.run, kept as they were printed.
+    measured("cost.md", "cost-rates"),
+    measured("throughput.md", "speed"),
+    measured("throughput.md", "returns"),
+    measured("throughput.md", "profile"),
+    measured("export.md", "export"),
+    measured("startup.md", "startup"),
+    measured("ent_coef_auto.md", "ent-coef-fraction"),
+    measured("ent_coef_auto.md", "ent-coef-Pendulum-v1"),
+    measured("ent_coef_auto.md", "ent-coef-InvertedPendulum-v4"),
+    measured("ent_coef_auto_double_pendulum.md", "ent-coef-InvertedDoublePendulum-v4"),
+    measured("ent_coef_rule.md", "ent_coef_rule-Pendulum-v1"),
+    measured("ent_coef_rule.md", "ent_coef_rule-InvertedDoublePendulum-v4"),
+    measured("ent_coef_rule_seeds_3_5.md", "ent_coef_rule_seeds_3_5-InvertedDoublePendulum-v4"),
+    measured("pendulum.md", "pendulum"),
+    measured("resolution.md", "HalfCheetah-v4-30000-seed0"),
+]
