@@ -52,13 +52,15 @@ class DeterministicParticleActor(nn.Module):
         self.high: th.Tensor
         self.register_buffer("means", means)
         self.register_buffer("action_parts", action_parts)
-        self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32))
-        self.register_buffer("high", th.as_tensor(action_space.high, dtype=th.float32))
+        # Flat, as the particles are; forward gives the actions the action space's own shape.
+        self.action_shape = tuple(action_space.shape)
+        self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32).flatten())
+        self.register_buffer("high", th.as_tensor(action_space.high, dtype=th.float32).flatten())
 
     def forward(self, observation: th.Tensor) -> th.Tensor:
         """
         :param observation: a batch of observations, shape ``(B, *obs_shape)``
-        :return: deterministic actions in the env's bounds, shape ``(B, D)``
+        :return: deterministic actions in the env's bounds, shape ``(B, *action_shape)``
         """
         features = self.features_extractor(preprocess_obs(observation, self.observation_space, self.normalize_images))
         q_values = th.zeros(features.shape[0], self.means.shape[0], device=features.device)
@@ -67,7 +69,7 @@ class DeterministicParticleActor(nn.Module):
             q_values = q_values + head(hidden).squeeze(-1)
         # The mean over critics, as the policy acts; dividing does not move the argmax.
         actions = self.means[q_values.argmax(dim=1)]
-        return self.low + 0.5 * (actions + 1.0) * (self.high - self.low)
+        return (self.low + 0.5 * (actions + 1.0) * (self.high - self.low)).reshape((-1, *self.action_shape))
 
 
 def _actor(model: SAP | ActionParticlePolicy) -> DeterministicParticleActor:
@@ -82,7 +84,7 @@ def _example(actor: DeterministicParticleActor, batch: int = 2) -> th.Tensor:
 def export_onnx(model: SAP | ActionParticlePolicy, path: str | Path, opset_version: int = 18) -> Path:
     """
     Write the deterministic policy as an ONNX graph: input ``observation`` ``(batch, *obs_shape)`` float32,
-    output ``action`` ``(batch, D)``, with a dynamic batch size. Needs the ``export`` extra (onnx, onnxscript).
+    output ``action`` ``(batch, *action_shape)``, with a dynamic batch size. Needs the ``export`` extra (onnx, onnxscript).
 
     :param model: a trained SAP model, or its policy
     :param path: where to write the ``.onnx`` file

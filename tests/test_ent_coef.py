@@ -86,8 +86,9 @@ def test_auto_save_load(tmp_path):
     model.learn(200)
     model.save(tmp_path / "auto.zip")
     loaded = SAP.load(tmp_path / "auto.zip", env=model.get_env())
-    assert th.equal(loaded.log_ent_coef, model.log_ent_coef)
+    # alpha itself comes back exactly; log alpha, its optimizer's variable, is its log again (to a float32 rounding).
     assert loaded.policy.ent_coef_tensor.item() == model.policy.ent_coef_tensor.item()
+    th.testing.assert_close(loaded.log_ent_coef, model.log_ent_coef)
     saved = model.ent_coef_optimizer.state_dict()["state"][0]
     restored = loaded.ent_coef_optimizer.state_dict()["state"][0]
     assert all(th.equal(th.as_tensor(saved[k]), th.as_tensor(restored[k])) for k in saved)

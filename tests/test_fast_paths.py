@@ -48,19 +48,38 @@ def test_default_target_path_is_bitwise_the_reference():
     assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
 
 
+def assert_bf16_close(actual: th.Tensor, expected: th.Tensor, reference_q: th.Tensor) -> None:
+    """
+    The stated tolerance of target_precision="bfloat16", in absolute terms: within 2% of the spread of Q over the
+    batch's states and particles (typically 0.1%). A tolerance relative to |Q| would pass any error where a constant
+    offset makes |Q| large; the spread is what the softmax and the critic's loss see.
+    """
+    tolerance = 0.02 * (reference_q.amax() - reference_q.amin()).item()
+    error = (actual - expected).abs().max().item()
+    assert error <= tolerance, f"max |bf16 - exact| = {error:.4g} > {tolerance:.4g} (2% of Q's spread)"
+
+
+def reference_q(model: SAP, data, noise: th.Tensor) -> th.Tensor:
+    with th.no_grad():
+        features = model.critic_target.extract_features(data.next_observations, model.critic_target.features_extractor)
+        return model.critic_target.q_particles(features, model.particles.sample(target=True, noise=noise)[0]).amin(dim=0)
+
+
 def test_bf16_target_is_within_its_stated_tolerance():
     model = trained_model(target_precision="bfloat16", n_critics=2)
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
-    with th.no_grad():
-        # Scale the critic so that Q is far from 0: the tolerance is relative to |Q|.
-        model.critic_target.heads[0][-1].bias.add_(50.0)
-        model.critic_target.heads[1][-1].bias.add_(50.0)
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
+    target = model_target(model, data, noise)
     expected = reference_target(model, data, noise)
-    # Stated tolerance of target_precision="bfloat16": 1% of |target| (typically about 0.1%).
-    assert th.allclose(target, expected, rtol=1e-2, atol=1e-3)
+    assert_bf16_close(target, expected, reference_q(model, data, noise))
     assert not th.equal(target, expected)  # it really ran in bfloat16
+    # The check can fail: with another critic's weights in the bfloat16 copy, the target is far outside it.
+    other = trained_model(target_precision="bfloat16", n_critics=2, seed=1)
+    with th.no_grad():
+        for copy, wrong in zip(model.target_evaluator._copies, other.target_evaluator._copies, strict=True):
+            copy.copy_(wrong)
+    with pytest.raises(AssertionError, match="max"):
+        assert_bf16_close(model_target(model, data, noise), expected, reference_q(model, data, noise))
 
 
 def test_bf16_copy_is_refreshed_by_every_polyak_update():
@@ -183,7 +202,11 @@ def test_compiled_bf16_target_is_within_the_bf16_tolerance():
     model = trained_model(target_precision="bfloat16", compile_target=True)
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
+    expected = reference_target(model, data, noise)
+    assert_bf16_close(model_target(model, data, noise), expected, reference_q(model, data, noise))
     with th.no_grad():
-        model.critic_target.heads[0][-1].bias.add_(50.0)
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
-    assert th.allclose(target, reference_target(model, data, noise), rtol=1e-2, atol=1e-3)
+        model.critic_target.heads[0][1].weight.mul_(-1.0)  # a hidden layer: its copy keeps the old weights until a sync
+    with pytest.raises(AssertionError, match="max"):
+        assert_bf16_close(
+            model_target(model, data, noise), reference_target(model, data, noise), reference_q(model, data, noise)
+        )

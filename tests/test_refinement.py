@@ -73,13 +73,15 @@ def test_the_policy_refines_the_chosen_particle():
     stochastic = policy._predict(observations, deterministic=False)
     th.manual_seed(1)
     with th.no_grad():
-        actions, _ = policy.particles.sample()
-        probs = th.softmax(policy.particle_q_values(features, actions) / policy.ent_coef_tensor, dim=-1)
+        # One draw of the particle set per state.
+        particle_sets, _ = policy.particles.sample(n_sets=observations.shape[0])
+        probs = th.softmax(policy.particle_q_values(features, particle_sets) / policy.ent_coef_tensor, dim=-1)
         index = th.multinomial(probs, 1).squeeze(-1)
+    sampled = particle_sets[th.arange(observations.shape[0]), index]
     means = policy.particles.means[index]
     refined = refine_actions(lambda a: policy.critic.q_actions(features, a).mean(dim=0), means, 5, 0.2)
-    th.testing.assert_close(stochastic, (refined + actions[index] - means).clamp(-1.0, 1.0))
-    assert not th.allclose(stochastic, actions[index])
+    th.testing.assert_close(stochastic, (refined + sampled - means).clamp(-1.0, 1.0))
+    assert not th.allclose(stochastic, sampled)
 
 
 def test_refinement_settings_have_one_home():

@@ -215,8 +215,10 @@ def test_same_seed_same_parameters():
 
 
 def test_save_load_exact(tmp_path):
-    model = small_sap(seed=2)
+    # Trained, with an alpha far from the 1.0 that a fresh model starts from.
+    model = small_sap(seed=2, ent_coef="auto_0.05")
     model.learn(250)
+    assert model.policy.ent_coef_tensor.item() < 0.2
     obs = np.stack([model.observation_space.sample() for _ in range(20)])
     actions, _ = model.predict(obs, deterministic=True)
     model.save(tmp_path / "sap.zip")
@@ -234,6 +236,8 @@ def test_save_load_exact(tmp_path):
             for key, value in state.items():
                 assert th.equal(th.as_tensor(value), th.as_tensor(restored["state"][index][key])), (name, key)
     assert loaded.n_particles == 8 and loaded.d_min == model.d_min and loaded._n_updates == model._n_updates
+    assert loaded.policy.ent_coef_tensor.item() == model.policy.ent_coef_tensor.item()
+    th.testing.assert_close(loaded.log_ent_coef, model.log_ent_coef)
 
     # A reloaded model goes on training.
     loaded.learn(100, reset_num_timesteps=False)
@@ -261,11 +265,19 @@ def test_replay_buffer_save_load(tmp_path):
 
 
 def test_get_set_parameters_and_set_env():
-    model = small_sap(seed=0)
+    model = small_sap(seed=0, ent_coef="auto_0.05")
+    model.learn(250)
     other = small_sap(seed=1)
     other.set_parameters(model.get_parameters(), exact_match=True)
     obs = np.stack([model.observation_space.sample() for _ in range(10)])
     np.testing.assert_array_equal(other.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    for key, value in model.policy.state_dict().items():
+        assert th.equal(value, other.policy.state_dict()[key]), key
+    # The transferred alpha (far from 1) is the one that learns on, not the receiver's own log alpha.
+    alpha = model.policy.ent_coef_tensor.item()
+    assert alpha < 0.2
+    other.learn(60)
+    assert abs(math.log(other.policy.ent_coef_tensor.item() / alpha)) < 0.5
     model.set_env(make_vec_env("Pendulum-v1", n_envs=1))
     model.learn(60)
     with pytest.raises(ValueError, match="Observation spaces do not match"):
@@ -399,12 +411,12 @@ def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(wa
     )  # fmt: skip
     warm_up_at, updates_at, means_during_warm_up = [], [], []
 
-    def sample_one(n_samples: int) -> th.Tensor:
+    def sample_random_particle(n_actions: int) -> th.Tensor:
         warm_up_at.append(model.num_timesteps)
         means_during_warm_up.append(model.particles.means.detach().clone())
-        return ActionParticles.sample_one(model.particles, n_samples)
+        return ActionParticles.sample_random_particle(model.particles, n_actions)
 
-    monkeypatch.setattr(model.particles, "sample_one", sample_one)
+    monkeypatch.setattr(model.particles, "sample_random_particle", sample_random_particle)
     train = model.train
 
     def counted_train(*args, **kwargs) -> None:

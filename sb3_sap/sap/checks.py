@@ -130,3 +130,25 @@ def check_action_space(action_space: spaces.Space | None) -> None:
         raise ValueError(f"SAP needs a continuous (Box) action space, got action_space={action_space}")
     if not (np.all(np.isfinite(action_space.low)) and np.all(np.isfinite(action_space.high))):
         raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")
+
+
+def check_finite(name: str, value: np.ndarray | dict[str, np.ndarray] | None, step: int) -> None:
+    """
+    Raise a ValueError when an observation or a reward from the environment holds a NaN or an infinity.
+
+    :param name: what the value is, for the message (``"reward"``, ``"observation"``)
+    :param value: an array with one row per env, or a dict of them (Dict observations)
+    :param step: the model's ``num_timesteps``, for the message
+    """
+    if value is None:
+        return
+    for key, array in value.items() if isinstance(value, dict) else [(None, value)]:
+        array = np.asarray(array)
+        if not np.issubdtype(array.dtype, np.floating) or np.isfinite(array).all():
+            continue
+        what = name if key is None else f"{name}[{key!r}]"
+        raise ValueError(
+            f"The environment returned a non-finite {what} at step {step}: {array.tolist()}. "
+            "SAP would learn a NaN Q from it. Wrap the environment in SB3's VecCheckNan(env, raise_exception=True) "
+            "to find the step and action that produced it"
+        )

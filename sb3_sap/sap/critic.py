@@ -91,12 +91,17 @@ class ParticleCritic(BaseModel):
         Q of every state against every particle, in one batched pass per critic.
 
         :param features: extracted features, shape ``(B, F)``
-        :param particles: actions shared by all states, shape ``(N, D)``
+        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``
         :return: Q-values of shape ``(n_critics, B, N)``
         """
         return th.stack(
             [
-                head(state_layer(features).unsqueeze(1) + action_layer(particles).unsqueeze(0)).squeeze(-1)
+                head(state_layer(features).unsqueeze(1) + per_state(action_layer(particles))).squeeze(-1)
                 for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
             ]
         )
+
+
+def per_state(action_part: th.Tensor) -> th.Tensor:
+    """:return: the action part of the first layer as ``(B or 1, N, H)``, from ``(N, H)`` (shared) or ``(B, N, H)``"""
+    return action_part if action_part.dim() == 3 else action_part.unsqueeze(0)

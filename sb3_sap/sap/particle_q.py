@@ -13,7 +13,7 @@ import torch as th
 from torch import nn
 from torch.nn import functional as F
 
-from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.critic import ParticleCritic, per_state
 from sb3_sap.sap.precision import first_layer_bf16, fused_linear_relu_available, last_layer_fp32
 
 # The bfloat16 path walks the B x N rows in blocks of whole states, about this many bytes of float32
@@ -102,7 +102,7 @@ class ParticleQEvaluator:
     def __call__(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
         :param features: extracted features, shape ``(B, F)``, float32
-        :param particles: actions shared by all states, shape ``(N, D)``, float32
+        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``, float32
         :return: float32 Q-values of shape ``(n_critics, B, N)``, a new tensor
         """
         if self._compiled:
@@ -134,14 +134,14 @@ class ParticleQEvaluator:
         return buffer
 
     def _float32_workspace(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        n_states, n_particles = features.shape[0], particles.shape[0]
+        n_states, n_particles = features.shape[0], particles.shape[-2]
         q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
         for index, (state_layer, action_layer, head, last) in enumerate(
             zip(self.critic.state_layers, self.critic.action_layers, self._heads, self._last_layers, strict=True)
         ):
             state_part, action_part = state_layer(features), action_layer(particles)
             first = self._workspace("first", (n_states, n_particles, state_part.shape[1]), features.dtype, features.device)
-            hidden = th.add(state_part.unsqueeze(1), action_part.unsqueeze(0), out=first).view(n_states * n_particles, -1)
+            hidden = th.add(state_part.unsqueeze(1), per_state(action_part), out=first).view(n_states * n_particles, -1)
             for position, module in enumerate(head[:-1]):
                 if isinstance(module, nn.Linear):
                     shape = (hidden.shape[0], module.out_features)
@@ -156,7 +156,7 @@ class ParticleQEvaluator:
         return q_values
 
     def _bfloat16(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[0])
+        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[-2])
         for index, (state_layer, action_layer, layers, last) in enumerate(
             zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self._last_layers, strict=True)
         ):
@@ -177,13 +177,15 @@ class ParticleQEvaluator:
 
     def _first_layer_blocked(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
         """``first_layer_bf16`` without a compiler: add and ReLU block by block in float32, each cast as it is made."""
-        n_states, n_particles, width = state_part.shape[0], action_part.shape[0], state_part.shape[1]
+        action_part = per_state(action_part)
+        n_states, n_particles, width = state_part.shape[0], action_part.shape[1], state_part.shape[1]
         output = self._workspace("first_bf16", (n_states, n_particles, width), th.bfloat16, state_part.device)
         step = self._block_states(n_particles, width)
         block = self._workspace("first_block", (step, n_particles, width), state_part.dtype, state_part.device)
         for start in range(0, n_states, step):
             stop = min(start + step, n_states)
-            summed = th.add(state_part[start:stop].unsqueeze(1), action_part.unsqueeze(0), out=block[: stop - start])
+            actions = action_part if action_part.shape[0] == 1 else action_part[start:stop]
+            summed = th.add(state_part[start:stop].unsqueeze(1), actions, out=block[: stop - start])
             output[start:stop].copy_(summed.relu_())
         return output.view(n_states * n_particles, width)
 

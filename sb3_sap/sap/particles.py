@@ -132,30 +132,35 @@ class ActionParticles(nn.Module):
         self.register_buffer("target_means", self.means.detach().clone())
         self.register_buffer("target_stds", self.stds.detach().clone())
 
-    def sample(self, target: bool = False, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
+    def sample(
+        self, target: bool = False, noise: th.Tensor | None = None, n_sets: int | None = None
+    ) -> tuple[th.Tensor, th.Tensor]:
         """
         Draw one action per particle, ``clip(mu_i + sigma_i * eps_i, -1, 1)``. One draw of eps serves
-        a whole minibatch, as in the authors' code. The clip stops the gradient where it is active.
+        a whole minibatch, as in the authors' code, unless ``n_sets`` asks for independent draws (one set
+        per state, as acting on a batch of states needs). The clip stops the gradient where it is active.
 
         :param target: sample the target particles instead of the online ones
-        :param noise: eps to use, shape ``(N, D)``; drawn from N(0, I) when None
-        :return: the actions and the eps used, both of shape ``(N, D)``
+        :param noise: eps to use, shape ``(N, D)`` or ``(n_sets, N, D)``; drawn from N(0, I) when None
+        :param n_sets: draw this many independent sets, shape ``(n_sets, N, D)``; None: one set, ``(N, D)``
+        :return: the actions and the eps used, both of the same shape
         """
         means, stds = (self.target_means, self.target_stds) if target else (self.means, self.stds)
         if noise is None:
-            noise = th.randn_like(means)
+            shape = means.shape if n_sets is None else (n_sets, *means.shape)
+            noise = th.randn(shape, dtype=means.dtype, device=means.device)
         return th.clamp(means + stds * noise, -1.0, 1.0), noise
 
-    def sample_one(self, n_samples: int) -> th.Tensor:
+    def sample_random_particle(self, n_actions: int) -> th.Tensor:
         """
-        The authors' warm-up exploration: pick a particle uniformly and sample its Gaussian.
+        The authors' warm-up exploration: for each action, pick a particle uniformly and sample its Gaussian.
 
-        :param n_samples: how many independent actions to draw
-        :return: actions of shape ``(n_samples, D)``
+        :param n_actions: how many independent actions to draw
+        :return: actions of shape ``(n_actions, D)``
         """
         with th.no_grad():
-            index = th.randint(self.n_particles, (n_samples,), device=self.means.device)
-            noise = th.randn(n_samples, self.action_dim, device=self.means.device)
+            index = th.randint(self.n_particles, (n_actions,), device=self.means.device)
+            noise = th.randn(n_actions, self.action_dim, device=self.means.device)
             return th.clamp(self.means[index] + self.stds[index] * noise, -1.0, 1.0)
 
     @th.no_grad()

@@ -195,26 +195,27 @@ class ActionParticlePolicy(BasePolicy):
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
         Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: sample the particles,
-        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training. With
+        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training; each state of the
+        batch has its own draw of the particles, so that several envs act independently. With
         ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action
         keeps its particle's noise around the refined mean.
         """
         features = self.critic.extract_features(observation, self.critic.features_extractor)
-        actions: th.Tensor
         if deterministic:
-            actions = self.particles.means
-            index = self.q_evaluator(features, actions).mean(dim=0).argmax(dim=1)
+            index = self.q_evaluator(features, self.particles.means).mean(dim=0).argmax(dim=1)
+            actions = self.particles.means[index]
         else:
-            actions, _ = self.particles.sample()
-            probs = th.softmax(self.q_evaluator(features, actions).mean(dim=0) / self.ent_coef_tensor, dim=-1)
+            particle_sets, _ = self.particles.sample(n_sets=features.shape[0])
+            probs = th.softmax(self.q_evaluator(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
+            actions = particle_sets[th.arange(features.shape[0], device=index.device), index]
         if self.refine_steps == 0:
-            return actions[index]
+            return actions
         means = self.particles.means[index]
         refined = refine_actions(
             lambda action: self.critic.q_actions(features, action).mean(dim=0), means, self.refine_steps, self.refine_step_size
         )
-        return (refined + actions[index] - means).clamp(-1.0, 1.0)
+        return (refined + actions - means).clamp(-1.0, 1.0)
 
     def set_training_mode(self, mode: bool) -> None:
         # SB3 calls this on every environment step; walking the module tree each time costs more than acting.

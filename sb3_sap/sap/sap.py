@@ -1,20 +1,31 @@
 """Soft Action Particle (SAP, Kang, Lee and Oh, IROS 2019) as an SB3 off-policy algorithm."""
 
+import io
 import math
-from typing import Any, ClassVar, TypeVar
+import pathlib
+import warnings
+from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
 from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
 from torch.nn import functional as F
 
 from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
-from sb3_sap.sap.checks import check_action_space, check_hyperparameters, parse_ent_coef, resolve_policy_settings
+from sb3_sap.sap.checks import (
+    check_action_space,
+    check_finite,
+    check_hyperparameters,
+    parse_ent_coef,
+    resolve_policy_settings,
+)
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
@@ -29,6 +40,11 @@ SelfSAP = TypeVar("SelfSAP", bound="SAP")
 # 0.75 on Pendulum-v1: their mean returns lay within 2 of each other, far inside the seed spread, so the
 # middle one stands; a task that tells them apart would be the next measurement.
 TARGET_ENTROPY_FRACTION = 0.5
+# The range that a learned alpha is kept in. The entropy of the particle softmax cannot fall below log k when k
+# particles give the same action, so a target below it is never reached and log alpha would fall at Adam's rate
+# until alpha underflows and the soft target turns inf/NaN. Inside these bounds Q / alpha stays finite for any
+# finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
+ENT_COEF_BOUNDS = (1e-6, 1e6)
 
 
 class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
@@ -182,7 +198,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # The settings that the policy is built with have one value each, from the argument or policy_kwargs.
-        initial_ent_coef, learn_ent_coef = parse_ent_coef(ent_coef)
+        initial_ent_coef, _ = parse_ent_coef(ent_coef)
         settings = resolve_policy_settings(
             policy_kwargs or {},
             n_particles=n_particles,
@@ -198,8 +214,6 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.warmup_steps = warmup_steps
         self.n_particles = settings["n_particles"]
         self.ent_coef = ent_coef
-        self.initial_ent_coef = initial_ent_coef
-        self.learn_ent_coef = learn_ent_coef
         self.target_entropy = target_entropy
         self.d_min = d_min
         self.sigma_max = settings["sigma_max"]
@@ -267,6 +281,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # Again here for SAP.load, which restores the attributes without __init__'s arguments: a model saved
         # before a combination was refused must not load as something else.
         self._check_hyperparameters()
+        # From ent_coef on every set-up, also SAP.load's: SAP.load(path, ent_coef=...) switches the rule.
+        self.initial_ent_coef, self.learn_ent_coef = parse_ent_coef(self.ent_coef)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
         # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
         # train() follows the schedule from there.
@@ -312,7 +328,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at (section "Beyond the paper")."""
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Optimizer | None = None
-        self._acting_evaluator: ParticleQEvaluator | None = None
+        self._entropy_evaluator: ParticleQEvaluator | None = None
         if not self.learn_ent_coef:
             return
         max_entropy = math.log(self.n_particles)
@@ -326,8 +342,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
                 )
         self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
         self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        self._ent_coef_bound_warned = False
         # The entropy that alpha tracks is the acting policy's, on the online critic: evaluated as fast as the target.
-        self._acting_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
+        self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
 
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
@@ -348,9 +365,12 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self._update_learning_rate([self.critic.optimizer] + ([self.ent_coef_optimizer] if self.ent_coef_optimizer else []))
         update_learning_rate(self.particles.optimizer, self.particle_lr_schedule(self._current_progress_remaining))
         ent_coef = self.policy.ent_coef_tensor
+        if self.log_ent_coef is not None:
+            # log alpha may have been set from outside (a user, a callback): bring it inside its bounds first.
+            self._apply_log_ent_coef()
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
-        critic_losses, q_means, target_entropies, entropies, ent_coef_losses = [], [], [], [], []
+        critic_losses, q_means, target_entropies, entropies, ent_coef_losses, at_bound = [], [], [], [], [], []
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -367,8 +387,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
                 self.ent_coef_optimizer.zero_grad()
                 ent_coef_loss.backward()
                 self.ent_coef_optimizer.step()
-                with th.no_grad():
-                    ent_coef.copy_(self.log_ent_coef.exp().squeeze(0))
+                at_bound.append(self._apply_log_ent_coef())
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
@@ -395,7 +414,22 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
 
-        self._record(critic_losses, q_means, target_entropies, entropies, ent_coef_losses)
+        self._record(critic_losses, q_means, target_entropies, entropies, ent_coef_losses, at_bound)
+
+    @th.no_grad()
+    def _apply_log_ent_coef(self) -> th.Tensor:
+        """
+        Clamp log alpha into ``ENT_COEF_BOUNDS`` and copy alpha into the policy, which acts and saves with it.
+
+        :return: whether the clamp moved log alpha (a bool tensor: reading it would wait on the device)
+        """
+        assert self.log_ent_coef is not None, "only ent_coef='auto' learns log alpha"
+        low, high = ENT_COEF_BOUNDS
+        clamped = self.log_ent_coef.clamp(math.log(low), math.log(high))
+        moved = clamped.ne(self.log_ent_coef).any()
+        self.log_ent_coef.copy_(clamped)
+        self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
+        return moved
 
     def soft_target(
         self,
@@ -448,11 +482,11 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         :param observations: a batch of observations
         :return: the mean entropy, a scalar
         """
-        assert self._acting_evaluator is not None, "only ent_coef='auto' evaluates the acting policy on a batch"
-        self._acting_evaluator.sync()
+        assert self._entropy_evaluator is not None, "only ent_coef='auto' evaluates the acting policy on a batch"
+        self._entropy_evaluator.sync()
         features = self.critic.extract_features(observations, self.critic.features_extractor)
         actions, _ = self.particles.sample()
-        q_values = self._acting_evaluator(features, actions).mean(dim=0)
+        q_values = self._entropy_evaluator(features, actions).mean(dim=0)
         return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
 
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
@@ -512,6 +546,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         target_entropies: list[th.Tensor],
         entropies: list[th.Tensor],
         ent_coef_losses: list[th.Tensor],
+        at_bound: list[th.Tensor],
     ) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
@@ -519,6 +554,20 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
         if entropies:
             self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
+        if at_bound:
+            fraction = th.stack(at_bound).float().mean().item()
+            # The fraction of this call's alpha steps that the bounds stopped: alpha stopped moving there, and why.
+            self.logger.record("train/ent_coef_at_bound", fraction)
+            if fraction > 0 and not self._ent_coef_bound_warned:
+                self._ent_coef_bound_warned = True
+                entropy = th.stack(entropies).mean().item()
+                warnings.warn(
+                    f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The "
+                    f"policy's entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): "
+                    "this happens when several particles give the same action (d_min=0, resampling='none', or means "
+                    "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
+                    RuntimeWarning,
+                )
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
@@ -547,10 +596,72 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             # The softmax policy acts from here on, also before learning_starts when the warm-up is shorter.
             return super()._sample_action(0, action_noise, n_envs)
         # Warm-up as in the authors' code: a uniformly picked particle's Gaussian, not a uniform action.
-        scaled_action = self.particles.sample_one(n_envs).cpu().numpy()
+        # The particles are flat: the env gets actions of its own Box shape.
+        action_shape = cast(tuple[int, ...], self.action_space.shape)
+        scaled_action = self.particles.sample_random_particle(n_envs).cpu().numpy().reshape(n_envs, *action_shape)
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        check_finite("observation", self._last_obs, self.num_timesteps)
+        return result
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # A NaN that reached the buffer would surface much later, as a NaN Q deep inside the policy.
+        check_finite("reward", reward, self.num_timesteps)
+        check_finite("observation", new_obs, self.num_timesteps)
+        for info in infos:
+            check_finite("terminal observation", info.get("terminal_observation"), self.num_timesteps)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    def set_parameters(
+        self,
+        load_path_or_dict: str | pathlib.Path | io.BufferedIOBase | dict[str, Any],
+        exact_match: bool = True,
+        device: th.device | str = "auto",
+    ) -> None:
+        """
+        SB3's ``set_parameters`` (also the path of ``SAP.load``), then what is derived from the new weights: the
+        bfloat16 copies of the evaluators, and log alpha. The policy's ``ent_coef_tensor`` carries alpha: with
+        ``ent_coef="auto"`` learning goes on from the alpha that came in; with a fixed ``ent_coef`` that value
+        stays, whatever came in. The state of alpha's optimizer is taken where the parameters have one and
+        ``ent_coef="auto"`` uses one, so a model saved with a fixed alpha loads with ``ent_coef="auto"`` and back.
+        """
+        if isinstance(load_path_or_dict, dict):
+            params = dict(load_path_or_dict)
+        else:
+            _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        if self.ent_coef_optimizer is None:
+            params.pop("ent_coef_optimizer", None)
+        elif "ent_coef_optimizer" not in params:
+            params["ent_coef_optimizer"] = self.ent_coef_optimizer.state_dict()
+        super().set_parameters(params, exact_match=exact_match, device=device)
+        with th.no_grad():
+            if self.log_ent_coef is None:
+                self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
+            else:
+                self.log_ent_coef.copy_(self.policy.ent_coef_tensor.log().view_as(self.log_ent_coef))
+                self._apply_log_ent_coef()
+        self.target_evaluator.sync()
+        if self._entropy_evaluator is not None:
+            self._entropy_evaluator.sync()
 
     def learn(
         self: SelfSAP,
@@ -574,11 +685,13 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
         derived += ["_critic_params", "_critic_target_params"]
-        derived += ["_particle_diagnostics", "target_evaluator", "_acting_evaluator"]
+        derived += ["_particle_diagnostics", "target_evaluator", "_entropy_evaluator"]
+        # Parsed from ent_coef at set-up; log alpha is the log of the policy's ent_coef_tensor, which is saved.
+        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         state_dicts = ["policy", "critic.optimizer", "particles.optimizer"]
         if self.ent_coef_optimizer is not None:
-            return [*state_dicts, "ent_coef_optimizer"], ["log_ent_coef"]
+            state_dicts.append("ent_coef_optimizer")
         return state_dicts, []
