@@ -55,14 +55,6 @@ def marked(name: str, lines: list[str]) -> list[str]:
     return [f"<!-- {name} -->", *lines, f"<!-- /{name} -->"]
 
 
-def marked_sections(text: str) -> dict[str, str]:
-    """
-    :param text: a Markdown document
-    :return: the text between each pair of markers ``<!-- name -->`` and ``<!-- /name -->``, by name
-    """
-    return {m.group(1): m.group(2) for m in re.finditer(r"<!-- ([\w.+-]+) -->\n(.*?)<!-- /\1 -->", text, flags=re.S)}
-
-
 def replace_section(text: str, name: str, body: str) -> str:
     """
     :param text: a Markdown document holding the markers of ``name``

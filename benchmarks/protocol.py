@@ -32,6 +32,10 @@ PARTICLE_COUNTS = ("n16", "n64", "n128")
 # The budget rule: below a task's n_timesteps, every off-policy algorithm's warm-up (learning_starts, and SAP's
 # warmup_steps) is capped at a tenth of the budget.
 LEARNING_STARTS_FRACTION = 10
+BUDGET_RULE = (
+    "Below a task's n_timesteps, every off-policy algorithm's learning_starts (and SAP's warmup_steps) is capped at "
+    f"1/{LEARNING_STARTS_FRACTION} of the budget"
+)
 # The short protocol of the committed records: seeds and budget per task, the SAP variants on HalfCheetah-v4.
 PROTOCOL: dict[str, dict[str, Any]] = {
     "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": None, "variants": ()},

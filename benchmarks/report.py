@@ -18,7 +18,7 @@ import numpy as np
 from benchmarks import tables
 from benchmarks.common import REGENERATE, RESULTS, marked, shown, write_section
 from benchmarks.figures import FIG3CD, Groups, aggregate, figures, readme_figures
-from benchmarks.protocol import BASELINES, PROTOCOL
+from benchmarks.protocol import BASELINES, BUDGET_RULE, PROTOCOL
 from benchmarks.records import budget_rule, describe, label, load_runs, missing
 from benchmarks.specs import TABLES, Table
 
@@ -70,8 +70,7 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
         "Final return: the mean over evaluation episodes of each run's last evaluation (rl-zoo3's EvalCallback, "
         "deterministic actions), then mean ± std over seeds. steps/s: training steps per second of wall time, "
         "evaluations excluded, one torch thread per run. Parameters: trained parameters, target networks not counted "
-        "(see params.md). Below a task's n_timesteps, every off-policy algorithm's learning_starts is capped at a "
-        "tenth of the budget; the last column says what that changed.",
+        f"(see params.md). {BUDGET_RULE}; the last column says what that changed.",
         "",
     ]
     if not all_runs:

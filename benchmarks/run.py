@@ -209,6 +209,13 @@ def run_grid(
     return summary
 
 
+def positive(text: str) -> int:
+    """:return: ``text`` as a positive int: a run without evaluations has no final return, so it is refused"""
+    if int(text) <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, not {text}")
+    return int(text)
+
+
 def parser() -> argparse.ArgumentParser:
     from rl_zoo3.utils import StoreDict
 
@@ -217,7 +224,9 @@ def parser() -> argparse.ArgumentParser:
     parser.add_argument("--envs", nargs="+", default=["Pendulum-v1"])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(AUTHORS_SEEDS), help="default: the authors' seeds")
     parser.add_argument("--budget", type=int, default=None, help="training steps (default: each file's n_timesteps)")
-    parser.add_argument("--eval-freq", type=int, default=5000, help="steps between evaluations (authors: 5000)")
+    parser.add_argument(
+        "--eval-freq", type=positive, default=5000, help="steps between evaluations, and one at the end (authors: 5000)"
+    )
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (authors: 10)")
     parser.add_argument("-f", "--log-folder", type=Path, default=RECORDS, help="rl-zoo3's log folder")
     parser.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS), help="SAP variants")

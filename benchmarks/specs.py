@@ -32,11 +32,20 @@ class Table:
     note: str = ""
 
 
-def measured(file: str, section: str, note: str = "") -> Table:
-    """:return: a table kept as its measurement printed it, in ``measurements/<file's stem>.<section>.json``"""
+def measured(file: str, section: str, measure: str | None = None) -> Table:
+    """
+    :param measure: the subcommand of ``python -m benchmarks.measure`` that re-measures it (None: a study trained by a
+        script of its own before every run went through ``benchmarks.run``; a re-run of it is a grid of that runner)
+    :return: a table kept as its measurement printed it, in ``measurements/<file's stem>.<section>.json``
+    """
+    note = f"Re-measured by `python -m benchmarks.measure {measure}`." if measure else PAST_STUDY
     return Table(file, section, "measured", {"record": f"measurements/{file.removesuffix('.md')}.{section}.json"}, note)
 
 
+PAST_STUDY = (
+    "Measured by a script of its own, before every study that trains went through `python -m benchmarks.run`; the "
+    "table is kept as it printed it. A re-run is a grid of `benchmarks.run`, with `-params` for the settings compared."
+)
 ENTRY_NOTE = (
     "SAP's values: sap.yml's entry for the task, with the run's -params if any (the column says which); its default "
     "entry was tuned on HalfCheetah-v4 alone, and its alpha rule (learned) chosen on Swimmer-v4."
@@ -112,12 +121,12 @@ TABLES = [
     Table("cost.md", "cost", "cost", {"rates": "measurements/cost.cost-rates.json"}),
     # Timings (python -m benchmarks.measure re-measures them) and studies made before every run went through
     # benchmarks.run, kept as they were printed.
-    measured("cost.md", "cost-rates"),
-    measured("throughput.md", "speed"),
+    measured("cost.md", "cost-rates", "cost-rates"),
+    measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),
-    measured("throughput.md", "profile"),
-    measured("export.md", "export"),
-    measured("startup.md", "startup"),
+    measured("throughput.md", "profile", "profile"),
+    measured("export.md", "export", "export"),
+    measured("startup.md", "startup", "startup"),
     measured("ent_coef_auto.md", "ent-coef-fraction"),
     measured("ent_coef_auto.md", "ent-coef-Pendulum-v1"),
     measured("ent_coef_auto.md", "ent-coef-InvertedPendulum-v4"),

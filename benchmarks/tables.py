@@ -17,7 +17,16 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, shown
-from benchmarks.protocol import AUTHORS_SEEDS, BASELINES, CHEETAH, PAPER_STEPS, PAPER_TASKS, PAPER_VARIANTS, variant_spec
+from benchmarks.protocol import (
+    AUTHORS_SEEDS,
+    BASELINES,
+    BUDGET_RULE,
+    CHEETAH,
+    PAPER_STEPS,
+    PAPER_TASKS,
+    PAPER_VARIANTS,
+    variant_spec,
+)
 from benchmarks.records import Run, describe, load_runs, n_particles, random_score
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
@@ -112,8 +121,8 @@ def against_sac(
     if missing:
         lines += ["", f"Missing at {budget} steps: " + "; ".join(missing) + "."]
     caption = (
-        f"Records: {records_of(used)}; final return = the last evaluation's mean over its deterministic episodes; "
-        "`learning_starts` capped at a tenth of the budget for both.  "
+        f"Records: {records_of(used)}; final return = the last evaluation's mean over its deterministic episodes. "
+        f"{BUDGET_RULE}, for both.  "
     )
     return [caption, describe(used), "", *lines] if used else lines
 

@@ -423,6 +423,9 @@ def test_a_run_without_an_evaluation_is_not_finished(tmp_path):
     assert not summary.finished, "a run without an evaluation was counted as finished"
     assert "evaluation" in summary.crashed[f"sap {ENV} seed 0"]
     assert not list(tmp_path.glob("sap/*/record.json"))
+    # benchmarks.run refuses such a run before it starts.
+    with pytest.raises(SystemExit):
+        run.parser().parse_args(["--eval-freq", "0"])
 
 
 def test_throughput_labels_come_from_the_runs(monkeypatch, tmp_path):
