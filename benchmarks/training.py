@@ -35,8 +35,10 @@ from benchmarks.common import machine_description
 from benchmarks.protocol import warm_up_cap
 
 RECORD = "record.json"
-# What a run keeps: rl-zoo3's evaluations and monitor files, SB3's csv log, rl-zoo3's config. No model files.
-KEPT = ("evaluations.npz", "*.monitor.csv", "progress.csv", "*/config.yml", "*/args.yml")
+# What a run keeps: what the report and rl-zoo3's plots read. rl-zoo3's evaluations (all_plots) and monitor files
+# (plot_train), SB3's csv log (Fig. 1, the diagnoses). No model files; no config.yml or args.yml, whose values the
+# record holds (``config`` and the spec's settings).
+KEPT = ("evaluations.npz", "*.monitor.csv", "progress.csv")
 PACKAGES = ("stable_baselines3", "sb3_contrib", "rl_zoo3", "sb3-sap", "gymnasium", "mujoco", "torch", "numpy")
 # Where a parameter's top-level module puts it (the paper's Table I). Targets (critic_target, actor_target) are left
 # out, as in the paper: they are copies, not trained by a gradient.

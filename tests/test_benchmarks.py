@@ -75,6 +75,7 @@ def test_tiny_grid_through_the_local_pool(tiny_grid):
         1,
     ]
     assert not list(folder.rglob("*.zip")), "the records must hold no model files"
+    assert not list(folder.rglob("*.yml")), "the record holds the config: no copy of it in rl-zoo3's files"
     # SAP's particle diagnostics reach progress.csv, for Fig. 1.
     header = (folder / "sap" / f"{ENV}_1" / "progress.csv").read_text().splitlines()[0]
     assert "train/particle_mean_distance" in header and "train/particle_close_pairs" in header
