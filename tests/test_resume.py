@@ -333,3 +333,22 @@ def test_a_fixed_alpha_is_a_setting_that_set_parameters_keeps():
     other = SAP("MlpPolicy", env, **{**SMALL, "ent_coef": 0.7, "seed": 1})
     other.set_parameters(model.get_parameters())
     assert other.policy.ent_coef_tensor.item() == pytest.approx(0.7)
+
+
+# --- a stress test of each Fig. 2 variant with a learned alpha -------------------------------------
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "particle_update, resampling", [("none", "none"), ("naive", "none"), ("naive", "random"), ("weighted", "random")]
+)
+def test_each_fig2_variant_stays_finite_over_a_long_run(particle_update, resampling):
+    # 8,000 steps at 12x the default learning rate: Adam moves log alpha by about the learning rate a step, so this
+    # lets alpha drift as far as about 100,000 steps at the default would.
+    model = SAP(
+        "MlpPolicy", "Pendulum-v1", particle_update=particle_update, resampling=resampling, learning_rate=2e-2,
+        learning_starts=500, batch_size=16, n_particles=8, policy_kwargs=dict(net_arch=[16, 16]), seed=11,
+    )  # fmt: skip
+    model.learn(8_000)
+    assert_sane(model)
+    assert model.particles.stds.min() >= 0 and model.particles.stds.max() <= model.sigma_max
