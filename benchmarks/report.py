@@ -135,12 +135,18 @@ def regenerate(out: Path = RESULTS, reps: int = 10_000) -> list[Path]:
 
 
 def differences(reps: int = 10_000) -> list[str]:
-    """:return: the committed results files (Markdown) that differ from what :func:`regenerate` writes"""
+    """:return: the committed results files (tables and figures) that differ from what :func:`regenerate` writes"""
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / "results"
         shutil.copytree(RESULTS, copy, ignore=shutil.ignore_patterns("*.png"))
-        written = regenerate(copy, reps)
-        return [shown(RESULTS / path.name) for path in written if path.read_text() != (RESULTS / path.name).read_text()]
+        written = [*regenerate(copy, reps), *sorted((copy / "figures").glob("*.png"))]
+        committed = [*(RESULTS / path.relative_to(copy) for path in written), *(RESULTS / "figures").glob("*.png")]
+        pairs = {path: copy / path.relative_to(RESULTS) for path in committed}
+        return sorted(
+            shown(path)
+            for path, new in pairs.items()
+            if not (path.exists() and new.exists()) or new.read_bytes() != path.read_bytes()
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
