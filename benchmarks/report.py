@@ -11,7 +11,6 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -114,8 +113,7 @@ def write_table(spec: Table, out: Path, reps: int) -> None:
     if spec.kind == "benchmark":
         path.write_text("\n".join(benchmark(spec.options["records"], out, reps)) + "\n")
         return
-    options: dict[str, Any] = spec.options
-    lines = KINDS[spec.kind](**options)
+    lines = KINDS[spec.kind](**spec.options)
     write_section(path, spec.section, [*lines, *(["", spec.note] if spec.note else [])])
 
 
