@@ -5,19 +5,11 @@ from typing import Any, cast
 import numpy as np
 from gymnasium import spaces
 
+from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS, POLICY_SETTINGS
 from sb3_sap.sap.precision import TARGET_PRECISIONS
 
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
-# What the policy is built with, and the value each takes when neither route gives it (SAP's defaults: see
-# its docstring for where each comes from).
-POLICY_SETTING_DEFAULTS: dict[str, Any] = {
-    "n_particles": 8,
-    "sigma_max": 0.058,
-    "n_critics": 2,
-    "refine_steps": 0,
-    "refine_step_size": 0.1,
-}
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -41,26 +33,30 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
-def resolve_policy_settings(policy_kwargs: dict[str, Any], **arguments: Any) -> dict[str, Any]:
+def resolve_policy_settings(policy_kwargs: dict[str, Any], settings: dict[str, Any], **own_arguments: Any) -> dict[str, Any]:
     """
     Settings that reach the policy by two routes: an argument of ``SAP`` and a key of ``policy_kwargs``
-    (where SAC and TQC users, and rl-zoo3 files, put ``n_critics``). Each is read from whichever route gives
-    it; an argument left at ``None`` gives nothing, and a setting that neither gives takes its default
-    (``POLICY_SETTING_DEFAULTS``). Two routes that disagree raise, naming both.
+    (where SAC and TQC users, and rl-zoo3 files, put ``n_critics``). Each of ``settings`` (``POLICY_SETTINGS``)
+    is read from whichever route gives it; an argument left at ``None`` gives nothing, and a setting that neither
+    gives takes the policy's default (``POLICY_SETTING_DEFAULTS``, from its signature). ``own_arguments`` always
+    have a value of SAP's, which ``policy_kwargs`` may only repeat. Two routes that disagree raise, naming both.
 
     :param policy_kwargs: the caller's ``policy_kwargs``
-    :param arguments: the same settings as ``SAP``'s arguments (``None``: not given)
-    :return: every setting's one value
+    :param settings: SAP's arguments for ``POLICY_SETTINGS`` (``None``: not given)
+    :param own_arguments: SAP's values of other policy arguments (``ent_coef``, ``particle_learning_rate``)
+    :return: the one value of each of ``settings``
     """
+    if set(settings) != set(POLICY_SETTINGS):
+        raise ValueError(f"settings must name {POLICY_SETTINGS}, got {tuple(settings)}")
     resolved = {}
-    for name, argument in arguments.items():
+    for name, argument in {**settings, **own_arguments}.items():
         if name in policy_kwargs and argument is not None and policy_kwargs[name] != argument:
             raise ValueError(
                 f"{name}={argument!r} and policy_kwargs[{name!r}]={policy_kwargs[name]!r} disagree: give {name} in one place"
             )
         value = argument if argument is not None else policy_kwargs.get(name)
         resolved[name] = POLICY_SETTING_DEFAULTS.get(name) if value is None else value
-    return resolved
+    return {name: resolved[name] for name in settings}
 
 
 def _is_number(value: object) -> bool:

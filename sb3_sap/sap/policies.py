@@ -1,5 +1,6 @@
 """The SAP policy: a softmax over the Q-values of a learnable set of action particles."""
 
+import inspect
 from typing import Any, cast
 
 import torch as th
@@ -15,7 +16,6 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
@@ -48,8 +48,7 @@ class ActionParticlePolicy(BasePolicy):
     :param observation_space: observation space
     :param action_space: action space (a bounded Box)
     :param lr_schedule: learning rate schedule of the critic
-    :param net_arch: hidden layers of the Q network. Default ``[256, 256]``, SAC's, which learns at short budgets
-        and trains several times faster (``benchmarks/results/diagnosis.md``); the paper's text and Table I
+    :param net_arch: hidden layers of the Q network. Default ``[256, 256]``, SAC's; the paper's text and Table I
         describe ``[400, 300, 300]`` (the authors' code uses a 300/400 network with the action entering at the
         second layer)
     :param activation_fn: activation function
@@ -86,13 +85,13 @@ class ActionParticlePolicy(BasePolicy):
         normalize_images: bool = True,
         optimizer_class: type[th.optim.Optimizer] = th.optim.Adam,
         optimizer_kwargs: dict[str, Any] | None = None,
-        n_critics: int = POLICY_SETTING_DEFAULTS["n_critics"],
-        n_particles: int = POLICY_SETTING_DEFAULTS["n_particles"],
-        sigma_max: float = POLICY_SETTING_DEFAULTS["sigma_max"],
+        n_critics: int = 2,
+        n_particles: int = 8,
+        sigma_max: float = 0.058,
         ent_coef: float = 1.0,
         particle_learning_rate: float = 1.9e-3,
-        refine_steps: int = POLICY_SETTING_DEFAULTS["refine_steps"],
-        refine_step_size: float = POLICY_SETTING_DEFAULTS["refine_step_size"],
+        refine_steps: int = 0,
+        refine_step_size: float = 0.1,
     ) -> None:
         super().__init__(
             observation_space,
@@ -162,14 +161,10 @@ class ActionParticlePolicy(BasePolicy):
             dict(
                 net_arch=self.net_arch,
                 activation_fn=self.activation_fn,
-                n_critics=self.n_critics,
-                n_particles=self.n_particles,
-                sigma_max=self.sigma_max,
+                **{name: getattr(self, name) for name in POLICY_SETTINGS},
                 ent_coef=self.ent_coef,
                 lr_schedule=self._dummy_schedule,
                 particle_learning_rate=self.particle_learning_rate,
-                refine_steps=self.refine_steps,
-                refine_step_size=self.refine_step_size,
                 optimizer_class=self.optimizer_class,
                 optimizer_kwargs=self.optimizer_kwargs,
                 features_extractor_class=self.features_extractor_class,
@@ -225,6 +220,13 @@ class ActionParticlePolicy(BasePolicy):
 
 
 MlpPolicy = ActionParticlePolicy
+
+# The policy's arguments that SAP also takes as its own (where SAC and TQC users, and rl-zoo3 files, may put them
+# in policy_kwargs instead), and their defaults: the signature above is their one home.
+POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size")
+POLICY_SETTING_DEFAULTS: dict[str, Any] = {
+    name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
+}
 
 
 class CnnPolicy(ActionParticlePolicy):

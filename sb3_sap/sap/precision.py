@@ -19,9 +19,9 @@ def fused_linear_relu_available(device: th.device) -> bool:
 def fast_bfloat16(device: th.device) -> tuple[bool, str]:
     """
     Whether this device multiplies bfloat16 matrices much faster than float32 ones. On a CPU that takes
-    AMX tiles (Intel Sapphire Rapids and later): oneDNN's bfloat16 products run on them, measured here at
-    several times float32 (``benchmarks/throughput.py``). AVX-512 BF16 alone only converts and dot-products
-    pairs, and was not measured to pay off, so it stays float32. On CUDA, any device with bfloat16 support.
+    AMX tiles (Intel Sapphire Rapids and later): oneDNN's bfloat16 products run on them, several times faster
+    than float32. AVX-512 BF16 alone only converts and dot-products pairs, so it stays float32. On CUDA, any device
+    with bfloat16 support.
 
     :param device: the device the critic lives on
     :return: the answer, and the reason in words (shown at ``verbose=1``)

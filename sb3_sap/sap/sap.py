@@ -29,16 +29,23 @@ from sb3_sap.sap.checks import (
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
-from sb3_sap.sap.policies import ActionParticlePolicy, CnnPolicy, MlpPolicy, MultiInputPolicy, soft_value, softmax_entropy
+from sb3_sap.sap.policies import (
+    POLICY_SETTING_DEFAULTS,
+    POLICY_SETTINGS,
+    ActionParticlePolicy,
+    CnnPolicy,
+    MlpPolicy,
+    MultiInputPolicy,
+    soft_value,
+    softmax_entropy,
+)
 from sb3_sap.sap.precision import resolve_precision
 from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
 # target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N, so that
-# it scales with N. benchmarks/ent_coef_auto.py (benchmarks/results/ent_coef_auto.md) tried 0.25, 0.5 and
-# 0.75 on Pendulum-v1: their mean returns lay within 2 of each other, far inside the seed spread, so the
-# middle one stands; a task that tells them apart would be the next measurement.
+# it scales with N.
 TARGET_ENTROPY_FRACTION = 0.5
 # The range that a learned alpha is kept in. The entropy of the particle softmax cannot fall below log k when k
 # particles give the same action, so a target below it is never reached and log alpha would fall at Adam's rate
@@ -56,19 +63,17 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     projected back into the action box, and crowded particles are resampled (eq. 9).
 
     Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
-    The method is the paper's. The defaults are not its settings, which were chosen for 1M steps and train at
-    a fraction of SAC's speed: they are values tuned on HalfCheetah-v4 for short budgets (rl-zoo3's optimizer,
-    ``benchmarks/results/tuning.md``), with alpha learned (``ent_coef="auto"``), checked against SAC on
-    Hopper-v4 and Swimmer-v4 too (``benchmarks/results/goal.md``). Each parameter names the authors' value (their code:
-    rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
+    The method is the paper's. The defaults are not its settings: they are tuned for short budgets (see the
+    benchmarks in the documentation), with alpha learned (``ent_coef="auto"``). Each parameter names the authors'
+    value (their code: rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
     ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``.
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: learning rate of the Q network, a float or a schedule (default 1.66e-3, tuned;
+    :param learning_rate: learning rate of the Q network and of log alpha, a float or a schedule (default 1.66e-3;
         authors' code: 1e-4)
-    :param particle_learning_rate: Adam learning rate of the particle means and stds (default 1.9e-3, tuned;
-        authors' code: 1e-2)
+    :param particle_learning_rate: Adam learning rate of the particle means and stds, a float or a schedule
+        (default 1.9e-3; authors' code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
     :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning; default
         10,000, the authors' and rl-zoo3's for MuJoCo)
@@ -76,10 +81,10 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         instead of its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
         ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
         setting is ``learning_starts=batch_size, warmup_steps=10_000``
-    :param batch_size: minibatch size (default 256, tuned, as SAC's; authors' code: 100)
-    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106, tuned;
-        paper and code: 0.001)
-    :param gamma: discount factor (default 0.9995, tuned; authors' code: 0.99)
+    :param batch_size: minibatch size (default 256, as SAC's; authors' code: 100)
+    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106; paper and
+        code: 0.001)
+    :param gamma: discount factor (default 0.9995; authors' code: 0.99)
     :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
     :param action_noise: optional extra action noise; SAP explores through its softmax without it
@@ -87,24 +92,23 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
-    :param n_particles: number of particles N, the paper's N_A (default 8, tuned; paper Table I: 128). This and
-        ``sigma_max`` and ``n_critics`` build the policy, so ``policy_kwargs`` may carry them instead; given in
-        both places with different values, they raise
+    :param n_particles: number of particles N, the paper's N_A (``None``: the policy's default, 8; paper Table I:
+        128). This, ``sigma_max``, ``n_critics``, ``refine_steps`` and ``refine_step_size`` build the policy, so
+        ``policy_kwargs`` may carry them instead; given in both places with different values, they raise
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, a float > 0 (fixed),
         or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of the particle softmax
         tracks ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead
-        of 1.0. Learned, alpha follows the reward's scale: the tuned fixed 0.073 scored 0.37x SAC on
-        Swimmer-v4, "auto" 1.69x, and "auto" did as well on HalfCheetah-v4 and Hopper-v4
-        (``benchmarks/results/defaults.md``). The authors fix it (their grid: 0.5, 0.1, 0.01)
+        of 1.0. Learned, alpha follows the reward's scale; it is kept inside ``ENT_COEF_BOUNDS``, and a loaded or
+        transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95,
-        tuned). The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95).
+        The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
         0.3 is ``d_min = sqrt(0.3) = 0.548``
-    :param sigma_max: upper bound of every particle std in the scaled action space (default 0.058, tuned;
-        authors' code: bound / 10, 0.1)
-    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50,
-        tuned; paper and code: 100)
+    :param sigma_max: upper bound of every particle std in the scaled action space (``None``: the policy's
+        default, 0.058; authors' code: bound / 10, 0.1)
+    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50;
+        paper and code: 100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
         the "Grad" ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the
         particles and their target copies never change (no gradient step, no resampling, no target
@@ -114,14 +118,14 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
         (default, as the authors' code does: the target then moves as slowly as the target critic, instead
         of jumping every ``particle_update_interval`` steps) or from the online particles
-    :param n_critics: number of Q networks (default 2, tuned, as SAC's; the paper: 1). Also accepted in
-        ``policy_kwargs``, where SAC and TQC take it. With more than one the soft target takes their minimum,
+    :param n_critics: number of Q networks (``None``: the policy's default, 2, as SAC's; the paper: 1). Also
+        accepted in ``policy_kwargs``, where SAC and TQC take it. With more than one the soft target takes their minimum,
         while the particle update and acting use their mean
     :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
-        particle's mean make the action per-state (``refinement.refine_actions``). Default 0 (the paper's policy);
-        also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
-    :param refine_step_size: the first refinement step's length in the scaled action space (default 0.1); also
-        accepted in ``policy_kwargs``
+        particle's mean make the action per-state (``refinement.refine_actions``). ``None``: the policy's default,
+        0 (the paper's policy); also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
+    :param refine_step_size: the first refinement step's length in the scaled action space (``None``: the policy's
+        default, 0.1); also accepted in ``policy_kwargs``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
         ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
@@ -150,6 +154,12 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: ActionParticlePolicy
+    # POLICY_SETTINGS, set from whichever route gave them (see resolve_policy_settings)
+    n_particles: int
+    sigma_max: float
+    n_critics: int
+    refine_steps: int
+    refine_step_size: float
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
@@ -198,32 +208,31 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # The settings that the policy is built with have one value each, from the argument or policy_kwargs.
-        initial_ent_coef, _ = parse_ent_coef(ent_coef)
         settings = resolve_policy_settings(
             policy_kwargs or {},
-            n_particles=n_particles,
-            sigma_max=sigma_max,
-            n_critics=n_critics,
-            refine_steps=refine_steps,
-            refine_step_size=refine_step_size,
-            ent_coef=initial_ent_coef,
+            dict(
+                n_particles=n_particles,
+                sigma_max=sigma_max,
+                n_critics=n_critics,
+                refine_steps=refine_steps,
+                refine_step_size=refine_step_size,
+            ),
+            # SAP's own: policy_kwargs may only repeat them.
+            ent_coef=parse_ent_coef(ent_coef)[0],
             particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
         )
         # Set before SB3's __init__, so that a bad value raises before an environment is built.
+        for name in POLICY_SETTINGS:
+            setattr(self, name, settings[name])
         self.particle_learning_rate = particle_learning_rate
         self.warmup_steps = warmup_steps
-        self.n_particles = settings["n_particles"]
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.d_min = d_min
-        self.sigma_max = settings["sigma_max"]
         self.particle_update_interval = particle_update_interval
         self.particle_update = particle_update
         self.resampling = resampling
         self.use_target_particles = use_target_particles
-        self.n_critics = settings["n_critics"]
-        self.refine_steps = settings["refine_steps"]
-        self.refine_step_size = settings["refine_step_size"]
         self.target_update_interval = target_update_interval
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
@@ -231,18 +240,10 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.target_subset = target_subset
         self.compile_target = compile_target
         self._check_hyperparameters()
-        # Cast only once checked: 2.5 particles must raise, not become 2.
-        self.n_particles, self.particle_update_interval, self.n_critics, self.refine_steps = (
-            int(self.n_particles),
-            int(self.particle_update_interval),
-            int(self.n_critics),
-            int(self.refine_steps),
-        )
-        self.d_min, self.sigma_max, self.refine_step_size = (
-            float(self.d_min),
-            float(self.sigma_max),
-            float(self.refine_step_size),
-        )
+        # Cast only once checked: 2.5 particles must raise, not become 2. Each setting takes its default's type.
+        for name in POLICY_SETTINGS:
+            setattr(self, name, type(POLICY_SETTING_DEFAULTS[name])(getattr(self, name)))
+        self.particle_update_interval, self.d_min = int(self.particle_update_interval), float(self.d_min)
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -288,12 +289,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # train() follows the schedule from there.
         self.policy_kwargs = {
             **self.policy_kwargs,
-            "n_particles": self.n_particles,
-            "sigma_max": self.sigma_max,
+            **{name: getattr(self, name) for name in POLICY_SETTINGS},
             "ent_coef": self.initial_ent_coef,
-            "n_critics": self.n_critics,
-            "refine_steps": self.refine_steps,
-            "refine_step_size": self.refine_step_size,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
         super()._setup_model()
@@ -470,14 +467,10 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         draw of the online particles, over all N of them, on the states ``s`` of a batch: what
         ``ent_coef="auto"`` drives towards ``target_entropy``, as SAC drives the entropy of its acting policy.
 
-        Why this one and not the soft target's softmax (target critic, target particles, on s'), which comes
-        free with the target: the constraint is on how the agent explores, and the target's softmax lags
-        behind the acting one by the Polyak averaging (tau = 0.001: about a thousand steps); with
-        ``target_subset=K`` it spans only K particles, whose entropy cannot reach ``0.5 log N`` when
-        K < sqrt(N), so alpha rose without limit. Measured (``benchmarks/results/ent_coef_rule*.md``, 10k
-        steps): Pendulum-v1 -136 against -134 (seeds 0-2); InvertedDoublePendulum-v4 median 9355 against 9352,
-        mean 7197 against 8910 over seeds 0-5, one run of this rule stuck at 808. No difference beyond the
-        seed spread, so the reasons decide. The price: one more B x N evaluation per gradient step.
+        Not the soft target's softmax (target critic, target particles, on s'), which comes free with the target:
+        the constraint is on how the agent explores, the target's softmax lags behind the acting one by the
+        Polyak averaging, and with ``target_subset=K`` it spans only K particles, whose entropy cannot reach
+        ``0.5 log N`` when K < sqrt(N). The price: one more B x N evaluation per gradient step.
 
         :param observations: a batch of observations
         :return: the mean entropy, a scalar
