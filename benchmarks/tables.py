@@ -30,7 +30,7 @@ from benchmarks.protocol import (
 from benchmarks.records import Run, describe, load_runs, n_particles, random_score
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
-from sb3_sap.hyperparams import load_hyperparams, parse_policy_kwargs
+from sb3_sap.hyperparams import PAPER_HYPERPARAMS_PATH, load_hyperparams, parse_policy_kwargs
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.zoo import convert_sap_params
 
@@ -38,7 +38,7 @@ RATIO = 0.9  # the bar of the comparison with SAC: SAP's mean over seeds at leas
 # Where sap.yml's values for a task come from: its default entry was tuned on HalfCheetah-v4 (benchmarks/results/
 # tuning.md), its alpha rule (learned) chosen on Swimmer-v4 (swimmer.md).
 TUNED_ON = {CHEETAH: "tuned on this task", "Swimmer-v4": "default entry, its alpha rule chosen on this task"}
-AUTHORS_ENTRY = "Ant-v4"  # sap.yml keeps the authors' HalfCheetah settings on its Ant-v4 entry
+AUTHORS_ENTRY = "HalfCheetah-v4"  # of hyperparams/sap_paper.yml: the authors' HalfCheetah settings
 DIAGNOSTICS = ("train/q_mean", "train/policy_entropy", "train/particle_on_bound", "train/particle_mean_rms")
 # Kang, Lee and Oh, IROS 2019, Table I: pi, Q, V, total (None: the paper has no such network).
 PAPER_PARAMETERS = {
@@ -140,7 +140,9 @@ def last_values(run: Run) -> dict[str, float]:
 def changes(run: Run) -> str:
     """:return: where the run's config differs from the authors' HalfCheetah settings (the warm-up aside)"""
     ignored = ("n_timesteps", "learning_starts")
-    authors = {key: value for key, value in load_hyperparams(AUTHORS_ENTRY).items() if key not in ignored}
+    authors = {
+        key: value for key, value in load_hyperparams(AUTHORS_ENTRY, PAPER_HYPERPARAMS_PATH).items() if key not in ignored
+    }
     config = parse_policy_kwargs({key: value for key, value in run.record.get("config", {}).items() if key not in ignored})
     differing = {key: value for key, value in config.items() if authors.get(key) != value}
     return ", ".join(f"{key} {value}" for key, value in sorted(differing.items())) or "(the authors' settings)"

@@ -1,7 +1,8 @@
 """
-The package's rl-zoo3 hyperparameter file, ``sap.yml``. This folder is the package ``sb3_sap.hyperparams``
-(``package_dir`` in setup.cfg), so the file that rl-zoo3 users find at ``hyperparams/sap.yml`` in the
-repository is the one that the package ships.
+The package's rl-zoo3 hyperparameter files: ``sap.yml`` (SAP's defaults, what ``--algo sap`` loads) and
+``sap_paper.yml`` (the paper's and the authors' settings, for ``--conf-file``). This folder is the package
+``sb3_sap.hyperparams`` (``package_dir`` in setup.cfg), so the files that rl-zoo3 users find in the repository's
+``hyperparams/`` are the ones that the package ships.
 """
 
 from pathlib import Path
@@ -10,19 +11,21 @@ from typing import Any
 import yaml
 
 HYPERPARAMS_PATH = Path(__file__).with_name("sap.yml")
+PAPER_HYPERPARAMS_PATH = Path(__file__).with_name("sap_paper.yml")
 
 
-def load_hyperparams(env_id: str) -> dict[str, Any]:
+def load_hyperparams(env_id: str, path: Path = HYPERPARAMS_PATH) -> dict[str, Any]:
     """
-    The entry of ``sap.yml`` for ``env_id`` (or its ``default`` entry), with ``policy_kwargs`` turned
+    The entry of a hyperparameter file for ``env_id`` (or its ``default`` entry), with ``policy_kwargs`` turned
     from rl-zoo3's string form into a dict.
 
     :param env_id: a Gymnasium environment id
+    :param path: the file (``HYPERPARAMS_PATH``: ``sap.yml``; ``PAPER_HYPERPARAMS_PATH``: ``sap_paper.yml``)
     :return: the keyword arguments of :class:`sb3_sap.SAP`, plus ``n_timesteps`` and ``policy``
     """
-    table = yaml.safe_load(HYPERPARAMS_PATH.read_text())
+    table = yaml.safe_load(path.read_text())
     if env_id not in table and "default" not in table:
-        raise KeyError(f"No hyperparameters for env_id={env_id!r} in {HYPERPARAMS_PATH}, and no 'default' entry")
+        raise KeyError(f"No hyperparameters for env_id={env_id!r} in {path}, and no 'default' entry")
     return parse_policy_kwargs(dict(table.get(env_id, table.get("default"))))
 
 

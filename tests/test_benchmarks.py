@@ -275,8 +275,8 @@ def test_variants_map_to_folders():
         "sap-grad-res",
         {"particle_update": "naive", "resampling": "random"},
     )
-    # A variant equal to sap.yml's entry is the plain sap run, made once (Ant-v4: the authors' N = 128).
-    assert protocol.variant_spec("Ant-v4", "n128") == ("sap", {})
+    # A variant equal to sap.yml's entry is the plain sap run, made once (Pendulum-v1's entry has N = 16).
+    assert protocol.variant_spec("Pendulum-v1", "n16") == ("sap", {})
     assert protocol.variant_spec("HalfCheetah-v4", "sap") == ("sap", {})
     # HalfCheetah-v4's tuned entry has N = 8, so N = 128 is a run of its own.
     assert protocol.variant_spec("HalfCheetah-v4", "n128") == ("sap-n128", {"n_particles": 128})

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from sb3_sap import PAPER_HYPERPARAMS, SAP
-from sb3_sap.hyperparams import HYPERPARAMS_PATH, load_hyperparams
+from sb3_sap.hyperparams import HYPERPARAMS_PATH, PAPER_HYPERPARAMS_PATH, load_hyperparams
 from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.zoo import NET_ARCH, sample_sap_params
 
@@ -49,6 +49,15 @@ def test_train_uses_the_package_hyperparameters(trained):
     assert model.n_particles == 16 and model.d_min == 0.05 and model.num_timesteps == 300
     assert saved_config(run_dir)["n_particles"] == 16
     assert (run_dir / "evaluations.npz").exists()
+
+
+@pytest.mark.slow
+def test_train_with_the_paper_file(tmp_path):
+    # `--conf-file hyperparams/sap_paper.yml`: its default entry on a task it does not name.
+    paper_file = ["--conf-file", str(PAPER_HYPERPARAMS_PATH)]
+    run([sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", *TINY, "-f", "logs", *paper_file], cwd=tmp_path)
+    model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.n_particles == PAPER_HYPERPARAMS["n_particles"] and model.policy.net_arch == [400, 300, 300]
 
 
 @pytest.mark.slow
@@ -148,12 +157,12 @@ def test_sampler_ranges_hold_the_defaults(configuration):
     net_arch = PAPER_HYPERPARAMS["policy_kwargs"]["net_arch"] if configuration == "paper" else [256, 256]
     assert net_arch in NET_ARCH.values()
     assert SAP("MlpPolicy", "Pendulum-v1", buffer_size=1).policy.net_arch == [256, 256]
-    # The values that sap.yml ships for the authors' tasks and for Pendulum-v1 too.
-    config = yaml.safe_load(HYPERPARAMS_PATH.read_text())
+    # The values that sap.yml and sap_paper.yml ship for each task too.
     distribution = trial.distributions["d_min"]
-    for entry in config.values():
-        if "d_min" in entry:
-            assert distribution.low <= entry["d_min"] <= distribution.high, entry["d_min"]
+    for path in (HYPERPARAMS_PATH, PAPER_HYPERPARAMS_PATH):
+        for entry in yaml.safe_load(path.read_text()).values():
+            if "d_min" in entry:
+                assert distribution.low <= entry["d_min"] <= distribution.high, (path.name, entry["d_min"])
 
 
 def assert_built_with(model: SAP, entry: dict) -> None:
@@ -175,7 +184,21 @@ def test_default_entry_is_what_sap_builds_without_options():
     assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1), entry)
 
 
-def test_ant_entry_is_the_paper_configuration():
-    entry = load_hyperparams("Ant-v4")
+def test_the_paper_file_is_paper_hyperparams():
+    # PAPER_HYPERPARAMS is read from sap_paper.yml's default entry: one home, no copy to hold equal.
+    entry = load_hyperparams("default", PAPER_HYPERPARAMS_PATH)
     assert set(entry) - {"n_timesteps", "policy"} == set(PAPER_HYPERPARAMS)
     assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1, **PAPER_HYPERPARAMS), entry)
+    for env_id in ("HalfCheetah-v4", "Ant-v4"):
+        assert load_hyperparams(env_id, PAPER_HYPERPARAMS_PATH) == entry
+    # Each task's entry builds a model (the authors' Hopper and Swimmer settings use DPP and a 400-300 Q).
+    for env_id in ("Hopper-v4", "Swimmer-v4"):
+        params = load_hyperparams(env_id, PAPER_HYPERPARAMS_PATH)
+        kwargs = {name: value for name, value in params.items() if name not in ("n_timesteps", "policy")}
+        assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1, **kwargs), params)
+
+
+def test_sap_yml_holds_no_paper_entry():
+    # The paper's N = 128 configuration lives in sap_paper.yml, so `--algo sap` never runs it unasked.
+    for env_id in yaml.safe_load(HYPERPARAMS_PATH.read_text()):
+        assert load_hyperparams(env_id)["n_particles"] < PAPER_HYPERPARAMS["n_particles"], env_id
