@@ -52,44 +52,25 @@ ENTRY_NOTE = (
 )
 
 
-def against_sac(file: str, section: str, records: str, envs: list[str], label: str | None = None) -> Table:
-    """:return: SAP's runs in ``records`` against SAC's in the main records, at 50k steps"""
+def against_sac(file: str, records: str, envs: list[str], label: str | None = None, section: str = "") -> Table:
+    """:return: SAP's runs in ``records`` against SAC's in the main records at 50k steps, as the section
+    ``<file's stem>-<records' folder name>`` unless ``section`` names it"""
     options = {"records": records, "budget": 50_000, "envs": envs, "label": label}
     options |= {"sac_records": "records"} if records != "records" else {}
+    section = section or f"{file.removesuffix('.md')}-{records.rsplit('/', 1)[-1]}"
     return Table(file, section, "against_sac", options, ENTRY_NOTE)
 
 
+SWIMMER, SHORT_TASKS = ["Swimmer-v4"], [CHEETAH, "Hopper-v4"]
 TABLES = [
     # The report: the main table, the variants, rliable's aggregate and the figures, from the main records.
     Table("benchmark.md", "", "benchmark", {"records": "records"}),
-    against_sac("goal.md", "sap-50000", "records", [CHEETAH, "Hopper-v4", "Swimmer-v4", "Walker2d-v4"]),
-    against_sac(
-        "defaults.md",
-        "defaults-ent_coef-0.073",
-        "defaults/ent_coef-0.073",
-        [CHEETAH, "Hopper-v4"],
-        "default entry, ent_coef 0.073",
-    ),
-    against_sac(
-        "defaults.md",
-        "defaults-ent_coef-auto",
-        "defaults/ent_coef-auto",
-        [CHEETAH, "Hopper-v4"],
-        "default entry, ent_coef auto",
-    ),
-    against_sac(
-        "swimmer.md", "swimmer-default-entry", "swimmer/default-entry", ["Swimmer-v4"], "default entry (ent_coef 0.073)"
-    ),
-    against_sac(
-        "swimmer.md", "swimmer-ent_coef-0.01", "swimmer/ent_coef-0.01", ["Swimmer-v4"], "default entry, ent_coef 0.01"
-    ),
-    against_sac(
-        "swimmer.md",
-        "swimmer-ent_coef-auto",
-        "swimmer/ent_coef-auto",
-        ["Swimmer-v4"],
-        "default entry, ent_coef auto (now the Swimmer-v4 entry)",
-    ),
+    against_sac("goal.md", "records", [*SHORT_TASKS, "Swimmer-v4", "Walker2d-v4"], section="sap-50000"),
+    against_sac("defaults.md", "defaults/ent_coef-0.073", SHORT_TASKS, "default entry, ent_coef 0.073"),
+    against_sac("defaults.md", "defaults/ent_coef-auto", SHORT_TASKS, "default entry, ent_coef auto"),
+    against_sac("swimmer.md", "swimmer/default-entry", SWIMMER, "default entry (ent_coef 0.073)"),
+    against_sac("swimmer.md", "swimmer/ent_coef-0.01", SWIMMER, "default entry, ent_coef 0.01"),
+    against_sac("swimmer.md", "swimmer/ent_coef-auto", SWIMMER, "default entry, ent_coef auto (now the Swimmer-v4 entry)"),
     Table("diagnosis.md", "diagnosis", "diagnosis", {"records": "diagnosis"}),
     Table("precision.md", "precision", "precision", {"auto": "precision/auto", "float32": "precision/float32"}),
     Table(
