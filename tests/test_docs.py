@@ -99,6 +99,14 @@ def test_the_readme_states_only_measured_returns():
     assert not missing, f"README figures that benchmarks/results/benchmark.md does not hold: {missing}"
 
 
+def test_the_sap_page_lists_every_logged_key():
+    """Every ``train/`` key that SAP logs has a row in the docs' TensorBoard table, and no row names a key it does not log."""
+    logged = set(re.findall(r'logger\.record\(\s*"(train/\w+)"', (ROOT / "sb3_sap" / "sap" / "sap.py").read_text()))
+    documented = set(re.findall(r"^\| `(train/\w+)` \|", (DOCS / "modules" / "sap.md").read_text(), re.MULTILINE))
+    assert logged, "no logger.record('train/...') call found in sb3_sap/sap/sap.py"
+    assert logged == documented, f"logged only: {logged - documented}; documented only: {documented - logged}"
+
+
 @pytest.mark.parametrize("name", ["LICENSE", "CHANGELOG.md", "CONTRIBUTING.md"])
 def test_the_house_files_exist(name):
     assert (ROOT / name).read_text().strip()
