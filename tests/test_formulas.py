@@ -11,8 +11,10 @@ from torch import nn
 
 from sb3_sap import SAP
 from sb3_sap.sap.particles import (
+    AUTO_D_MIN_NEIGHBOURS,
     DPP_JITTER,
     ActionParticles,
+    auto_d_min,
     crowded_mask,
     dpp_select,
     project_to_box,
@@ -433,3 +435,39 @@ def test_particle_diagnostics_against_a_loop():
     assert diagnostics["on_bound"].item() == pytest.approx(expected_on_bound) and expected_on_bound == 0.6
     assert diagnostics["mean_rms"].item() == pytest.approx(expected_rms, rel=1e-5)
     assert diagnostics["sigma_mean"].item() == pytest.approx(particles.stds.detach().mean().item())
+
+
+# --- d_min="auto" ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n_particles, action_dim", [(8, 6), (8, 2), (8, 3), (16, 1), (64, 6)])
+def test_auto_d_min_keeps_the_expected_number_of_close_means(n_particles, action_dim):
+    # Reference: uniform means on the box wrapped around (a torus, so no edges), counted by brute force.
+    d_min = auto_d_min(n_particles, action_dim)
+    assert d_min < 1.0, "the wrapped box holds the ball only for radii below 1"
+    generator = th.Generator().manual_seed(0)
+    draws = max(200, 256_000 // n_particles**2)
+    means = th.rand(draws, n_particles, action_dim, generator=generator, dtype=th.float64) * 2 - 1
+    offsets = (means.unsqueeze(1) - means.unsqueeze(2)).abs()
+    distances = th.minimum(offsets, 2 - offsets).square().sum(dim=-1).sqrt()
+    neighbours = (distances.lt(d_min).sum(dim=-1) - 1).double().mean().item()
+    assert neighbours == pytest.approx(AUTO_D_MIN_NEIGHBOURS, rel=0.05)
+
+
+def test_auto_d_min_is_the_default_on_six_dimensions_and_follows_n_and_d():
+    assert auto_d_min(8, 6) == pytest.approx(0.95)
+    assert auto_d_min(128, 6) < auto_d_min(64, 6) < auto_d_min(8, 6) < auto_d_min(8, 8)
+    assert auto_d_min(8, 2) < auto_d_min(8, 3) < auto_d_min(8, 6)
+    assert auto_d_min(1, 6) == 0.0
+
+
+def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path):
+    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, learning_starts=20, batch_size=16,
+                particle_update_interval=5, policy_kwargs=dict(net_arch=[16]))  # fmt: skip
+    assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1))
+    model.learn(60)
+    assert model.logger.name_to_value["train/particle_close_pairs"] == model.particles.diagnostics(model.d_min_)["close_pairs"]
+    model.save(tmp_path / "sap.zip")
+    loaded = SAP.load(tmp_path / "sap.zip")
+    assert loaded.d_min == "auto" and loaded.d_min_ == model.d_min_
+    assert SAP.load(tmp_path / "sap.zip", d_min=0.3).d_min_ == 0.3

@@ -71,7 +71,7 @@ def check_hyperparameters(
     warmup_steps: int | None,
     n_particles: int,
     target_entropy: float | str,
-    d_min: float,
+    d_min: float | str,
     sigma_max: float,
     particle_update_interval: int,
     particle_update: str,
@@ -99,8 +99,8 @@ def check_hyperparameters(
         raise ValueError(f"refine_step_size must be > 0, got {refine_step_size!r}")
     if not (target_entropy == "auto" or _is_number(target_entropy)):
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
-    if not _is_number(d_min) or not d_min >= 0:
-        raise ValueError(f"d_min must be >= 0, got {d_min!r}")
+    if not (d_min == "auto" or (_is_number(d_min) and cast(float, d_min) >= 0)):
+        raise ValueError(f"d_min must be a float >= 0 or 'auto', got {d_min!r}")
     if not _is_number(sigma_max) or not sigma_max > 0:
         raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
     if particle_update not in PARTICLE_UPDATE_MODES:

@@ -1,5 +1,7 @@
 """The action particle set of SAP: the learnable Gaussians that take the place of an actor."""
 
+import math
+
 import torch as th
 from torch import nn
 
@@ -12,6 +14,27 @@ DPP_JITTER = 0.01
 DPP_CANDIDATES_PER_PARTICLE = 10
 # A projected mean lies on the surface up to rounding: this much below the bound still counts as on it.
 ON_BOUND_TOLERANCE = 1e-5
+# d_min="auto" keeps this expected number of other means within d_min of a mean, for N means drawn uniformly in
+# [-1, 1]^D: the number that d_min = 0.95 gives for N = 8 in 6 dimensions, SAP's default on a 6-D task.
+AUTO_D_MIN_NEIGHBOURS = 7 * math.pi**3 / 6 * 0.95**6 / 2**6
+
+
+def auto_d_min(n_particles: int, action_dim: int, neighbours: float = AUTO_D_MIN_NEIGHBOURS) -> float:
+    """
+    A crowding distance that follows N and the dimension D: the radius ``d`` at which, for N means drawn uniformly
+    in ``[-1, 1]^D``, a mean has on average ``neighbours`` other means closer than ``d`` (the box's edges aside),
+    ``(N - 1) * V_D(d) / 2^D = neighbours`` with ``V_D(d) = pi^(D/2) d^D / Gamma(D/2 + 1)``, the volume of a ball.
+    Fewer particles or more dimensions leave each mean more room, and a larger ``d``.
+
+    :param n_particles: the number of particles N
+    :param action_dim: the action dimension D
+    :param neighbours: the expected number of close means at a uniform draw
+    :return: d_min (0 for a single particle, which has no pair)
+    """
+    if n_particles < 2:
+        return 0.0
+    unit_ball = math.pi ** (action_dim / 2) / math.gamma(action_dim / 2 + 1)
+    return (neighbours * 2**action_dim / ((n_particles - 1) * unit_ball)) ** (1 / action_dim)
 
 
 def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:

@@ -13,6 +13,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
@@ -28,7 +29,7 @@ from sb3_sap.sap.checks import (
 )
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
-from sb3_sap.sap.particles import ActionParticles
+from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
     POLICY_SETTING_DEFAULTS,
     POLICY_SETTINGS,
@@ -102,7 +103,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95).
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95), or
+        ``"auto"``: the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
+        dimensions, smaller for more particles or fewer dimensions); ``d_min_`` holds the value in use.
         The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
         0.3 is ``d_min = sqrt(0.3) = 0.548``
     :param sigma_max: upper bound of every particle std in the scaled action space (``None``: the policy's
@@ -186,7 +189,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         n_particles: int | None = None,
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
-        d_min: float = 0.95,
+        d_min: float | str = 0.95,
         sigma_max: float | None = None,
         particle_update_interval: int = 50,
         particle_update: str = "weighted",
@@ -243,7 +246,9 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # Cast only once checked: 2.5 particles must raise, not become 2. Each setting takes its default's type.
         for name in POLICY_SETTINGS:
             setattr(self, name, type(POLICY_SETTING_DEFAULTS[name])(getattr(self, name)))
-        self.particle_update_interval, self.d_min = int(self.particle_update_interval), float(self.d_min)
+        self.particle_update_interval = int(self.particle_update_interval)
+        if self.d_min != "auto":
+            self.d_min = float(self.d_min)
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -285,6 +290,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # From ent_coef on every set-up, also SAP.load's: SAP.load(path, ent_coef=...) switches the rule.
         self.initial_ent_coef, self.learn_ent_coef = parse_ent_coef(self.ent_coef)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
+        action_dim = get_action_dim(self.action_space)
+        self.d_min_ = auto_d_min(self.n_particles, action_dim) if self.d_min == "auto" else float(self.d_min)
         # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
         # train() follows the schedule from there.
         self.policy_kwargs = {
@@ -517,7 +524,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         if self.particle_update == "none":
             # The authors' Fixed ablation: no step, no re-draw and no target update; the logger still shows the set.
             n_resampled = th.zeros((), dtype=th.long, device=self.device)
-            self._particle_diagnostics = {**self.particles.diagnostics(self.d_min), "n_resampled": n_resampled}
+            self._particle_diagnostics = {**self.particles.diagnostics(self.d_min_), "n_resampled": n_resampled}
             return
         diagnostics: dict[str, th.Tensor] = {}
         self.particles.optimizer.zero_grad()
@@ -527,8 +534,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.particles.optimizer.step()
         self.particles.constrain_()
 
-        diagnostics.update(self.particles.diagnostics(self.d_min))
-        diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min)
+        diagnostics.update(self.particles.diagnostics(self.d_min_))
+        diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min_)
         self._particle_diagnostics = diagnostics
         self.particles.update_targets_(self.tau)
 
@@ -680,7 +687,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         derived += ["_critic_params", "_critic_target_params"]
         derived += ["_particle_diagnostics", "target_evaluator", "_entropy_evaluator"]
         # Parsed from ent_coef at set-up; log alpha is the log of the policy's ent_coef_tensor, which is saved.
-        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
+        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned", "d_min_"]
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
