@@ -52,16 +52,19 @@ ENTRY_NOTE = (
 )
 
 
-def against_sac(file: str, records: str, envs: list[str], label: str | None = None, section: str = "") -> Table:
-    """:return: SAP's runs in ``records`` against SAC's in the main records at 50k steps, as the section
-    ``<file's stem>-<records' folder name>`` unless ``section`` names it"""
-    options = {"records": records, "budget": 50_000, "envs": envs, "label": label}
-    options |= {"sac_records": "records"} if records != "records" else {}
+def against_sac(
+    file: str, records: str, envs: list[str], label: str | None = None, section: str = "", budget: int = 50_000, **kind: Any
+) -> Table:
+    """:return: SAP's runs in ``records`` against SAC's in the main records at ``budget`` steps, as the section
+    ``<file's stem>-<records' folder name>`` unless ``section`` names it; ``kind``: more options of the table"""
+    options = {"records": records, "budget": budget, "envs": envs, "label": label}
+    options |= ({"sac_records": "records"} if records != "records" else {}) | kind
     section = section or f"{file.removesuffix('.md')}-{records.rsplit('/', 1)[-1]}"
     return Table(file, section, "against_sac", options, ENTRY_NOTE)
 
 
 SWIMMER, SHORT_TASKS = ["Swimmer-v4"], [CHEETAH, "Hopper-v4"]
+REACHER_SCREENS = ("gamma-0.99", "refine-5", "d_min-auto", "refine-5-d_min-auto")
 TABLES = [
     # The report: the main table, the variants, rliable's aggregate and the figures, from the main records.
     Table("benchmark.md", "", "benchmark", {"records": "records"}),
@@ -102,6 +105,25 @@ TABLES = [
     Table("cost.md", "cost", "cost", {"rates": "measurements/cost.cost-rates.json"}),
     # Timings (python -m benchmarks.measure re-measures them) and studies made before every run went through
     # benchmarks.run, kept as they were printed.
+    # Screens for acting per state: the default entry with one change each, on Reacher-v4 (20k steps) and
+    # HalfCheetah-v4 (50k steps).
+    against_sac("per_state.md", "records", ["Reacher-v4"], section="reacher-default", budget=20_000, decimals=1),
+    *(
+        against_sac("per_state.md", f"reacher/{name}", ["Reacher-v4"], section=f"reacher-{name}", budget=20_000, decimals=1)
+        for name in REACHER_SCREENS
+    ),
+    # Seeds 30 and 40, held out: SAC, the random policy and SAP's entry in reacher/held-out.
+    against_sac("per_state.md", "reacher/held-out", ["Reacher-v4"], budget=20_000, decimals=1, sac_records="reacher/held-out"),
+    against_sac(
+        "per_state.md",
+        "reacher/refine-5",
+        ["Reacher-v4"],
+        section="reacher-refine-5-held-out",
+        budget=20_000,
+        decimals=1,
+        sac_records="reacher/held-out",
+    ),
+    against_sac("per_state.md", "halfcheetah/refine-5", [CHEETAH], section="halfcheetah-refine-5"),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),

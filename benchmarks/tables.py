@@ -76,16 +76,23 @@ def entry_kind(env_id: str) -> str:
 
 
 def against_sac(
-    records: str, budget: int, envs: list[str], sac_records: str | None = None, label: str | None = None
+    records: str,
+    budget: int,
+    envs: list[str],
+    sac_records: str | None = None,
+    label: str | None = None,
+    decimals: int = 0,
 ) -> list[str]:
     """
-    SAP's mean final return against SB3 SAC's, with the same budget and budget rule, per task and seed.
+    SAP's mean final return against SB3 SAC's, with the same budget and budget rule, per task, on the seeds that
+    both have.
 
     :param records: the folder of SAP's runs
     :param budget: the runs' training steps
     :param envs: the tasks, one row each
     :param sac_records: the folder of SAC's and the random policy's runs (default: ``records``)
     :param label: what the "SAP's values" column says (default: where sap.yml's values for the task come from)
+    :param decimals: decimals of the returns
     """
     groups = load_runs(RESULTS / records)
     if sac_records is not None:
@@ -102,6 +109,9 @@ def against_sac(
             for folder in ("sac", "sap")
         )
         sac, sap = ({run.record["seed"]: run.final for run in runs} for runs in (sac_runs, sap_runs))
+        seeds = sac.keys() & sap.keys()
+        sac, sap = ({seed: value for seed, value in runs.items() if seed in seeds} for runs in (sac, sap))
+        sac_runs, sap_runs = ([run for run in runs if run.record["seed"] in seeds] for runs in (sac_runs, sap_runs))
         if not sac or not sap:
             missing.append(f"{env_id}: " + ", ".join(name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs))
             continue
@@ -110,13 +120,13 @@ def against_sac(
         ratio = f"{sap_mean / sac_mean:.2f}" if sac_mean > 0 else "n/a (SAC's mean <= 0)"
         random = random_score(groups, env_id)
         normalised = f"{(sap_mean - random) / (sac_mean - random):.2f}" if random is not None and sac_mean != random else "n/a"
-        verdict = "yes" if sac_mean > 0 and sap_mean >= RATIO * sac_mean else "no"
-        per_seed = [", ".join(f"{seed}: {value:.0f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
+        verdict = ("yes" if sap_mean >= RATIO * sac_mean else "no") if sac_mean > 0 else "n/a"
+        per_seed = [", ".join(f"{seed}: {value:.{decimals}f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
         overrides = sorted({f"{key}={value!r}" for run in sap_runs for key, value in run.record["hyperparams"].items()})
         values = label or entry_kind(env_id) + (f", with {', '.join(overrides)}" if overrides else "")
         lines.append(
-            f"| {env_id} | {values} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.0f} | {sap_mean:.0f} "
-            f"| {sap_mean - sac_mean:+.0f} | {ratio} | {normalised} | {verdict} |"
+            f"| {env_id} | {values} | {per_seed[0]} | {per_seed[1]} | {sac_mean:.{decimals}f} | {sap_mean:.{decimals}f} "
+            f"| {sap_mean - sac_mean:+.{decimals}f} | {ratio} | {normalised} | {verdict} |"
         )
     if missing:
         lines += ["", f"Missing at {budget} steps: " + "; ".join(missing) + "."]
