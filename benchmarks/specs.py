@@ -124,6 +124,7 @@ TABLES = [
         sac_records="reacher/held-out",
     ),
     against_sac("per_state.md", "halfcheetah/refine-5", [CHEETAH], section="halfcheetah-refine-5"),
+    against_sac("per_state.md", "hopper/refine-5", ["Hopper-v4"], section="hopper-refine-5", decimals=1),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),
