@@ -3,6 +3,8 @@
 import torch as th
 from torch.nn import functional as F
 
+from sb3_sap.sap.critic import per_state
+
 TARGET_PRECISIONS = ("auto", "float32", "bfloat16")
 
 
@@ -55,8 +57,7 @@ def resolve_precision(precision: str, device: th.device) -> tuple[str, str]:
 
 def first_layer_bf16(state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
     """ReLU of the broadcast sum, cast to bfloat16: ``(B * N, H)``. Compiled, it is a single pass."""
-    action_part = action_part if action_part.dim() == 3 else action_part.unsqueeze(0)
-    return F.relu(state_part.unsqueeze(1) + action_part).to(th.bfloat16).flatten(0, 1)
+    return F.relu(state_part.unsqueeze(1) + per_state(action_part)).to(th.bfloat16).flatten(0, 1)
 
 
 def last_layer_fp32(hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
