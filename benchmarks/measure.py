@@ -132,6 +132,8 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
         f"SAP defaults (N=8, auto: {auto})": ("sap", {}),
         "SAP defaults, float32": ("sap", {"target_precision": "float32"}),
         "SAP defaults, alpha fixed at 0.073": ("sap", {"ent_coef": 0.073}),
+        f"SAP defaults, refine_steps 5 (auto: {auto})": ("sap", {"refine_steps": 5}),
+        "SAP defaults, refine_steps 5, float32": ("sap", {"refine_steps": 5, "target_precision": "float32"}),
         f"SAP paper N={n} (auto: {auto})": ("sap", paper),
         f"SAP paper N={n} float32": ("sap", {**paper, "target_precision": "float32"}),
         f"SAP paper N={n} float32 compile": ("sap", {**paper, "target_precision": "float32", "compile_target": True}),

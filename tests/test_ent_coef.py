@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_sap import SAP
-from sb3_sap.sap.sap import TARGET_ENTROPY_FRACTION
+from sb3_sap.sap.sap import ENTROPY_STATES, TARGET_ENTROPY_FRACTION
 
 SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
 
@@ -112,3 +112,12 @@ def test_auto_save_load(tmp_path):
 def test_bad_ent_coef(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, **kwargs})
+
+
+def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64})
+    seen = []
+    entropy = model.policy_entropy
+    monkeypatch.setattr(model, "policy_entropy", lambda observations: seen.append(len(observations)) or entropy(observations))
+    model.learn(model.learning_starts + 5)
+    assert seen and set(seen) == {ENTROPY_STATES}

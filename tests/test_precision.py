@@ -31,6 +31,16 @@ def test_auto_follows_the_cpu_capability(monkeypatch, amx, expected):
     assert model.target_evaluator.precision == expected
 
 
+def test_auto_keeps_a_critic_that_is_not_relu_in_float32(monkeypatch):
+    fake_amx(monkeypatch, True)
+    monkeypatch.setattr(precision, "fused_linear_relu_available", lambda device: True)
+    model = small_sap(policy_kwargs=dict(net_arch=[32, 32], activation_fn=th.nn.Tanh))
+    assert model.target_precision_ == "float32"
+    model.learn(40)
+    with pytest.raises(ValueError, match="ReLU critics only"):
+        small_sap(policy_kwargs=dict(net_arch=[32, 32], activation_fn=th.nn.Tanh), target_precision="bfloat16")
+
+
 @pytest.mark.parametrize("bf16, expected", [(False, "float32"), (True, "bfloat16")])
 def test_auto_follows_the_cuda_capability(monkeypatch, bf16, expected):
     monkeypatch.setattr(th.cuda, "is_bf16_supported", lambda *args, **kwargs: bf16)

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 import torch as th
+from torch import nn
 
 from sb3_sap import SAP
-from sb3_sap.sap.refinement import refine_actions
+from sb3_sap.sap.refinement import autograd_q_and_gradient, refine_actions
 
 
 def reference_refinement(q_function, action: list[float], n_steps: int, step_size: float) -> list[float]:
@@ -37,15 +38,40 @@ def bumpy_q(actions: th.Tensor) -> th.Tensor:
 
 def test_refinement_against_a_plain_loop():
     starts = th.tensor([[-0.9, 0.9, -0.2], [1.0, 1.0, 1.0], [0.3, -0.5, 0.75], [0.0, 0.0, -1.0]], dtype=th.float64)
-    refined = refine_actions(bumpy_q, starts, n_steps=12, step_size=0.4)
+    refined = refine_actions(autograd_q_and_gradient(bumpy_q), starts, n_steps=12, step_size=0.4)
     for start, result in zip(starts.tolist(), refined.tolist(), strict=True):
         np.testing.assert_allclose(result, reference_refinement(bumpy_q, start, 12, 0.4), atol=1e-6)
     # Q never falls, the actions stay in the box, and zero steps change nothing.
     assert th.all(bumpy_q(refined) >= bumpy_q(starts)) and refined.abs().max() <= 1.0
-    assert th.equal(refine_actions(bumpy_q, starts, n_steps=0, step_size=0.4), starts)
+    assert th.equal(refine_actions(autograd_q_and_gradient(bumpy_q), starts, n_steps=0, step_size=0.4), starts)
     # Enough steps find the maximum of a concave Q inside the box.
     concave = lambda a: -(a - th.tensor([0.3, -0.5, 0.8], dtype=a.dtype)).square().sum(dim=-1)  # noqa: E731
-    np.testing.assert_allclose(refine_actions(concave, starts, n_steps=60, step_size=0.5)[0], [0.3, -0.5, 0.8], atol=1e-3)
+    refined = refine_actions(autograd_q_and_gradient(concave), starts, n_steps=60, step_size=0.5)
+    np.testing.assert_allclose(refined[0], [0.3, -0.5, 0.8], atol=1e-3)
+
+
+def acting_q(policy, features):
+    """:return: the acting Q and its gradient, by autograd: the reference of the policy's hand-made gradient"""
+    return autograd_q_and_gradient(lambda a: policy.critic.q_actions(features, a).mean(dim=0))
+
+
+@pytest.mark.parametrize(
+    "net_arch, n_critics, activation_fn",
+    [([32], 1, nn.ReLU), ([32, 16], 2, nn.ReLU), ([8, 8, 8], 3, nn.ReLU), ([16], 2, nn.Tanh)],
+)
+def test_the_hand_made_gradient_is_autograds(net_arch, n_critics, activation_fn):
+    # Trained a little, so that some ReLUs are off, and in float64 so that only a wrong formula shows.
+    model = small_model(policy_kwargs=dict(net_arch=net_arch, n_critics=n_critics, activation_fn=activation_fn))
+    model.learn(200)
+    critic = model.policy.critic.double()
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(64)]), dtype=th.float64)
+    features = critic.extract_features(observations, critic.features_extractor).double()
+    actions = th.rand(64, 1, dtype=th.float64) * 2 - 1
+    q, gradient = critic.mean_q_and_gradient(features)(actions)
+    q_reference, gradient_reference = autograd_q_and_gradient(lambda a: critic.q_actions(features, a).mean(dim=0))(actions)
+    th.testing.assert_close(q, q_reference)
+    th.testing.assert_close(gradient, gradient_reference)
+    assert gradient.abs().min() < gradient.abs().max() and not q.requires_grad and not gradient.requires_grad
 
 
 def small_model(**kwargs) -> SAP:
@@ -63,7 +89,7 @@ def test_the_policy_refines_the_chosen_particle():
     chosen = policy.particles.means[q_means.argmax(dim=1)]
     with th.no_grad():
         deterministic = policy._predict(observations, deterministic=True)
-    expected = refine_actions(lambda a: policy.critic.q_actions(features, a).mean(dim=0), chosen, 5, 0.2)
+    expected = refine_actions(acting_q(policy, features), chosen, 5, 0.2)
     th.testing.assert_close(deterministic, expected)
     # The action is now per-state: better than the best shared particle, and no longer one of them.
     q_refined = policy.critic.q_actions(features, deterministic).mean(dim=0)
@@ -79,7 +105,7 @@ def test_the_policy_refines_the_chosen_particle():
         index = th.multinomial(probs, 1).squeeze(-1)
     sampled = particle_sets[th.arange(observations.shape[0]), index]
     means = policy.particles.means[index]
-    refined = refine_actions(lambda a: policy.critic.q_actions(features, a).mean(dim=0), means, 5, 0.2)
+    refined = refine_actions(acting_q(policy, features), means, 5, 0.2)
     th.testing.assert_close(stochastic, (refined + sampled - means).clamp(-1.0, 1.0))
     assert not th.allclose(stochastic, sampled)
 

@@ -1,11 +1,15 @@
 """The Q network of SAP, with a first layer split into a state part and an action part."""
 
+from typing import cast
+
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BaseModel
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor, create_mlp
 from torch import nn
+
+from sb3_sap.sap.refinement import QAndGradient, autograd_q_and_gradient
 
 
 class ParticleCritic(BaseModel):
@@ -100,6 +104,51 @@ class ParticleCritic(BaseModel):
                 for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
             ]
         )
+
+    def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
+        """
+        Q averaged over the critics, and its gradient in the action, for these states: what
+        ``refinement.refine_actions`` climbs. The state part of the first layer is computed here, once. A ReLU
+        critic is differentiated by hand (a backward pass through the head's masks), with no autograd graph;
+        the few rows of acting make autograd's bookkeeping cost more than the products themselves. Another
+        activation goes through autograd.
+
+        :param features: extracted features, shape ``(B, F)``
+        :return: a function from actions ``(B, D)`` to ``(Q (B,), dQ/da (B, D))``
+        """
+        state_parts = [state_layer(features).detach() for state_layer in self.state_layers]
+        heads = [list(cast(nn.Sequential, head)) for head in self.heads]
+        # Each head is ReLU, Linear, ReLU, ..., Linear(-> 1) unless activation_fn or the layers say otherwise.
+        alternating = all(
+            all(isinstance(module, nn.ReLU) for module in head[0::2])
+            and all(isinstance(module, nn.Linear) and module.bias is not None for module in head[1::2])
+            for head in heads
+        )
+        if not alternating:
+            return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
+        # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
+        linears = [[module for module in head if isinstance(module, nn.Linear)] for head in heads]
+        state_part = th.stack(state_parts)
+        action_weight = th.stack([action_layer.weight for action_layer in self.action_layers]).detach()
+        layers = [
+            (th.stack([head[i].weight for head in linears]).detach(), th.stack([head[i].bias for head in linears]).detach())
+            for i in range(len(linears[0]))
+        ]
+
+        @th.no_grad()
+        def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            # Forward, keeping each ReLU's mask for the backward pass.
+            hidden, masks = th.baddbmm(state_part, actions.expand(self.n_critics, -1, -1), action_weight.mT), []
+            for weight, bias in layers:
+                masks.append(hidden > 0)
+                hidden = th.baddbmm(bias.unsqueeze(1), hidden.relu(), weight.mT)
+            # Backward from dQ/dQ = 1: through each Linear (its weight) and each ReLU (its mask).
+            gradient = layers[-1][0] * masks[-1]
+            for (weight, _), mask in zip(reversed(layers[:-1]), reversed(masks[:-1]), strict=True):
+                gradient = th.bmm(gradient, weight) * mask
+            return hidden.squeeze(-1).mean(dim=0), th.bmm(gradient, action_weight).mean(dim=0)
+
+        return q_and_gradient
 
 
 def per_state(action_part: th.Tensor) -> th.Tensor:

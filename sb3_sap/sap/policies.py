@@ -207,9 +207,7 @@ class ActionParticlePolicy(BasePolicy):
         if self.refine_steps == 0:
             return actions
         means = self.particles.means[index]
-        refined = refine_actions(
-            lambda action: self.critic.q_actions(features, action).mean(dim=0), means, self.refine_steps, self.refine_step_size
-        )
+        refined = refine_actions(self.critic.mean_q_and_gradient(features), means, self.refine_steps, self.refine_step_size)
         return (refined + actions - means).clamp(-1.0, 1.0)
 
     def set_training_mode(self, mode: bool) -> None:

@@ -40,17 +40,21 @@ def fast_bfloat16(device: th.device) -> tuple[bool, str]:
     return False, f"no bfloat16 rule for device type {device.type!r}"
 
 
-def resolve_precision(precision: str, device: th.device) -> tuple[str, str]:
+def resolve_precision(precision: str, device: th.device, relu_critic: bool = True) -> tuple[str, str]:
     """
     Turn ``target_precision`` into the precision that runs: ``"auto"`` picks ``"bfloat16"`` where
-    :func:`fast_bfloat16` says it pays off and ``"float32"`` elsewhere; the other two stay as they are.
+    :func:`fast_bfloat16` says it pays off and the critic is a ReLU network, and ``"float32"`` elsewhere; the
+    other two stay as they are.
 
     :param precision: ``"auto"``, ``"float32"`` or ``"bfloat16"``
     :param device: the device the critic lives on
+    :param relu_critic: whether the critic's activation is ReLU, the only one the bfloat16 path computes
     :return: the resolved precision, and why
     """
     if precision != "auto":
         return precision, "set explicitly"
+    if not relu_critic:
+        return "float32", "the bfloat16 path computes ReLU critics only"
     fast, reason = fast_bfloat16(device)
     return ("bfloat16" if fast else "float32"), reason
 

@@ -12,18 +12,35 @@ import torch as th
 
 # A gradient shorter than this counts as zero: the action stays where it is.
 GRADIENT_EPSILON = 1e-12
+# Q of a batch of states at one action each, and its gradient in the action: ``(B, D) -> ((B,), (B, D))``.
+QAndGradient = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
 
 
-def refine_actions(
-    q_function: Callable[[th.Tensor], th.Tensor], actions: th.Tensor, n_steps: int, step_size: float
-) -> th.Tensor:
+def autograd_q_and_gradient(q_function: Callable[[th.Tensor], th.Tensor]) -> QAndGradient:
+    """
+    :param q_function: Q of a batch of states at one action each, ``(B, D) -> (B,)``, differentiable in the action
+    :return: the function and its gradient, by autograd
+    """
+
+    def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        with th.enable_grad():
+            actions = actions.detach().requires_grad_(True)
+            q_values = q_function(actions)
+            (gradient,) = th.autograd.grad(q_values.sum(), actions)
+        return q_values.detach(), gradient
+
+    return q_and_gradient
+
+
+def refine_actions(q_and_gradient: QAndGradient, actions: th.Tensor, n_steps: int, step_size: float) -> th.Tensor:
     """
     Hill-climb ``Q(s, a)`` from each state's action, inside the box ``[-1, 1]^D``. Each step moves ``a`` by
     ``step`` along ``grad_a Q / |grad_a Q|`` and clips it to the box. Where Q rises, the step is taken, and
     the next one is as long; where it does not, ``a`` stays and its next step is half as long. So Q never
-    falls, and the function is evaluated ``n_steps + 1`` times, with ``n_steps`` gradients.
+    falls, and Q and its gradient are evaluated ``n_steps + 1`` times.
 
-    :param q_function: Q of a batch of states at one action each: ``(B, D) -> (B,)``, differentiable in the action
+    :param q_and_gradient: Q and its gradient in the action (``ParticleCritic.mean_q_and_gradient``, or
+        :func:`autograd_q_and_gradient` of any differentiable Q)
     :param actions: the starting actions, one per state, shape ``(B, D)``
     :param n_steps: number of steps (0: the actions come back unchanged)
     :param step_size: length of the first step, in the scaled action space
@@ -33,18 +50,14 @@ def refine_actions(
         return actions
     current = actions.detach()
     steps = th.full(current.shape[:1], step_size, dtype=current.dtype, device=current.device)
-    with th.enable_grad():
-        current.requires_grad_(True)
-        q_current = q_function(current)
-        (gradient,) = th.autograd.grad(q_current.sum(), current)
-        for _ in range(n_steps):
-            direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(GRADIENT_EPSILON)
-            candidate = (current.detach() + steps.unsqueeze(-1) * direction).clamp(-1.0, 1.0).requires_grad_(True)
-            q_candidate = q_function(candidate)
-            (candidate_gradient,) = th.autograd.grad(q_candidate.sum(), candidate)
-            better = q_candidate.detach() > q_current.detach()
-            current = th.where(better.unsqueeze(-1), candidate.detach(), current.detach())
-            q_current = th.where(better, q_candidate.detach(), q_current.detach())
-            gradient = th.where(better.unsqueeze(-1), candidate_gradient, gradient)
-            steps = th.where(better, steps, steps / 2)
-    return current.detach()
+    q_current, gradient = q_and_gradient(current)
+    for _ in range(n_steps):
+        direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(GRADIENT_EPSILON)
+        candidate = (current + steps.unsqueeze(-1) * direction).clamp(-1.0, 1.0)
+        q_candidate, candidate_gradient = q_and_gradient(candidate)
+        better = q_candidate > q_current
+        current = th.where(better.unsqueeze(-1), candidate, current)
+        q_current = th.where(better, q_candidate, q_current)
+        gradient = th.where(better.unsqueeze(-1), candidate_gradient, gradient)
+        steps = th.where(better, steps, steps / 2)
+    return current

@@ -17,6 +17,7 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
+from torch import nn
 from torch.nn import functional as F
 
 from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
@@ -53,6 +54,16 @@ TARGET_ENTROPY_FRACTION = 0.5
 # until alpha underflows and the soft target turns inf/NaN. Inside these bounds Q / alpha stays finite for any
 # finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
 ENT_COEF_BOUNDS = (1e-6, 1e6)
+# alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many of
+# the batch's states (a random sample too) it costs an eighth of a 256-state batch, and its mean is the same.
+ENTROPY_STATES = 32
+
+
+def first_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
+    """:return: the first ``n_states`` of a batch of observations (of each key's, for a dict)"""
+    if isinstance(observations, dict):
+        return {key: value[:n_states] for key, value in observations.items()}
+    return observations[:n_states]
 
 
 class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
@@ -353,7 +364,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
         if self.target_precision_ is None:
-            self.target_precision_, reason = resolve_precision(self.target_precision, self.device)
+            relu_critic = self.policy.activation_fn is nn.ReLU
+            self.target_precision_, reason = resolve_precision(self.target_precision, self.device, relu_critic)
             if self.verbose >= 1:
                 resolved = f"the soft target runs in {self.target_precision_} ({reason})"
                 print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
@@ -384,7 +396,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
                 # SAC's temperature loss with the softmax's exact entropy: alpha rises while the entropy is
                 # below its target, and falls while it is above.
-                entropy = self.policy_entropy(replay_data.observations)
+                entropy = self.policy_entropy(first_states(replay_data.observations, ENTROPY_STATES))
                 entropies.append(entropy)
                 ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
                 ent_coef_losses.append(ent_coef_loss.detach())
@@ -477,7 +489,8 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         Not the soft target's softmax (target critic, target particles, on s'), which comes free with the target:
         the constraint is on how the agent explores, the target's softmax lags behind the acting one by the
         Polyak averaging, and with ``target_subset=K`` it spans only K particles, whose entropy cannot reach
-        ``0.5 log N`` when K < sqrt(N). The price: one more B x N evaluation per gradient step.
+        ``0.5 log N`` when K < sqrt(N). The price: one more evaluation per gradient step, which ``train`` makes
+        on ``ENTROPY_STATES`` of the batch's states.
 
         :param observations: a batch of observations
         :return: the mean entropy, a scalar
