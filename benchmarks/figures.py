@@ -17,7 +17,7 @@ from matplotlib import pyplot as plt
 from rliable import library as rly
 from rliable import metrics, plot_utils
 
-from benchmarks.common import REGENERATE, RESULTS, marked, shown
+from benchmarks.common import REGENERATE
 from benchmarks.protocol import ABLATION, BASELINES, CHEETAH, PARTICLE_COUNTS, PROTOCOL, entry_values, variant_spec
 from benchmarks.records import (
     REFERENCE_SOURCE,
@@ -234,14 +234,3 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         add(f"{title}, {env_id}", f"{figure or 'curves'}_{env_id}", draw, f"SAP or a baseline on {env_id}")
     return lines
 
-
-def readme_figures(runs: list[Run]) -> list[str]:
-    """:return: Fig. 3c/d (drawn where ``runs`` has a task of them), with image paths from the repository root"""
-    found = [f"{name}_{env}" for env, name in FIG3CD.items() if any(run.record["env_id"] == env for run in runs)]
-    body = [f"![{name}]({shown(RESULTS)}/figures/{name}.png)" for name in found]
-    body = (
-        [*body, "", describe(runs)]
-        if found
-        else ["Fig. 3c/d: missing (no records of SAP or a baseline on Swimmer-v4 or HalfCheetah-v4)."]
-    )
-    return ["## Fig. 3c/d for the README (paths from the repository root)", "", *marked("fig3cd", body)]

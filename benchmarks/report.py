@@ -16,7 +16,7 @@ import numpy as np
 
 from benchmarks import tables
 from benchmarks.common import REGENERATE, RESULTS, marked, shown, write_section
-from benchmarks.figures import FIG3CD, Groups, aggregate, figures, readme_figures
+from benchmarks.figures import Groups, aggregate, figures
 from benchmarks.protocol import BASELINES, BUDGET_RULE, PROTOCOL
 from benchmarks.records import budget_rule, describe, label, load_runs, missing
 from benchmarks.specs import TABLES, Table
@@ -75,7 +75,7 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
     if not all_runs:
         empty = [f"Missing: no finished runs in `{shown(log_folder)}`. Run `python -m benchmarks.run` first."]
         lines += ["## Main table", "", *marked("main-table", empty), "", "## Aggregate (rliable)", ""]
-        lines += [*marked("aggregate", empty), "", *readme_figures([]), ""]
+        lines += [*marked("aggregate", empty), ""]
     else:
         # Each record's steps/s is its own run's, made two side by side on a shared VM whose speed changes by up to
         # 4x between phases: it does not compare algorithms, the one-process measurement of throughput.md does.
@@ -89,8 +89,6 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
             lines += ["## SAP variants", "", *table(groups, ["sap", *variants], envs), ""]
         lines += ["## Aggregate (rliable)", "", *marked("aggregate", aggregate(groups, envs, out, reps)), ""]
         lines += ["## Figures", "", *figures(groups, envs, out)]
-        fig3cd = [run for env in FIG3CD for f in ["sap", *BASELINES] for run in groups.get((f, env), [])]
-        lines += [*readme_figures(fig3cd), ""]
     gaps = missing(groups)
     return [*lines, "## Missing from the short protocol", "", *(gaps or ["Nothing: every run of the protocol has a record."])]
 

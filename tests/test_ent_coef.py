@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_sap import SAP
-from sb3_sap.sap.sap import ENTROPY_STATES, TARGET_ENTROPY_FRACTION
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, TARGET_ENTROPY_FRACTION
 
 SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
 

@@ -10,8 +10,8 @@ import torch as th
 from stable_baselines3.common.envs import IdentityEnvBox
 
 from sb3_sap import SAP
+from sb3_sap.sap.ent_coef import ENT_COEF_BOUNDS
 from sb3_sap.sap.policies import soft_value
-from sb3_sap.sap.sap import ENT_COEF_BOUNDS
 
 SMALL = dict(
     n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5

@@ -127,9 +127,9 @@ class ParticleCritic(BaseModel):
         if not alternating:
             return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
         # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
-        linears = [[module for module in head if isinstance(module, nn.Linear)] for head in heads]
+        linears = [[cast(nn.Linear, module) for module in head[1::2]] for head in heads]
         state_part = th.stack(state_parts)
-        action_weight = th.stack([action_layer.weight for action_layer in self.action_layers]).detach()
+        action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers]).detach()
         layers = [
             (th.stack([head[i].weight for head in linears]).detach(), th.stack([head[i].bias for head in linears]).detach())
             for i in range(len(linears[0]))

@@ -3,7 +3,6 @@
 import io
 import math
 import pathlib
-import warnings
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -29,6 +28,7 @@ from sb3_sap.sap.checks import (
     resolve_policy_settings,
 )
 from sb3_sap.sap.critic import ParticleCritic
+from sb3_sap.sap.ent_coef import LearnedEntCoefMixin
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
@@ -46,27 +46,7 @@ from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
-# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N, so that
-# it scales with N.
-TARGET_ENTROPY_FRACTION = 0.5
-# The range that a learned alpha is kept in. The entropy of the particle softmax cannot fall below log k when k
-# particles give the same action, so a target below it is never reached and log alpha would fall at Adam's rate
-# until alpha underflows and the soft target turns inf/NaN. Inside these bounds Q / alpha stays finite for any
-# finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
-ENT_COEF_BOUNDS = (1e-6, 1e6)
-# alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many of
-# the batch's states (a random sample too) it costs an eighth of a 256-state batch, and its mean is the same.
-ENTROPY_STATES = 32
-
-
-def first_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
-    """:return: the first ``n_states`` of a batch of observations (of each key's, for a dict)"""
-    if isinstance(observations, dict):
-        return {key: value[:n_states] for key, value in observations.items()}
-    return observations[:n_states]
-
-
-class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
+class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     """
     Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
     ``softmax_i(Q(s, a_i) / alpha)`` and the critic learns from the soft target
@@ -339,28 +319,6 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             compile_target=self.compile_target,
         )
 
-    def _setup_ent_coef(self) -> None:
-        """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at (section "Beyond the paper")."""
-        self.log_ent_coef: th.Tensor | None = None
-        self.ent_coef_optimizer: th.optim.Optimizer | None = None
-        self._entropy_evaluator: ParticleQEvaluator | None = None
-        if not self.learn_ent_coef:
-            return
-        max_entropy = math.log(self.n_particles)
-        if self.target_entropy == "auto":
-            self.target_entropy_value = TARGET_ENTROPY_FRACTION * max_entropy
-        else:
-            self.target_entropy_value = float(self.target_entropy)
-            if not 0.0 <= self.target_entropy_value <= max_entropy:
-                raise ValueError(
-                    f"target_entropy must lie in [0, log(n_particles)] = [0, {max_entropy:.3f}], got {self.target_entropy!r}"
-                )
-        self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
-        self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
-        self._ent_coef_bound_warned = False
-        # The entropy that alpha tracks is the acting policy's, on the online critic: evaluated as fast as the target.
-        self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
-
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
         if self.target_precision_ is None:
@@ -393,17 +351,11 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
-                # SAC's temperature loss with the softmax's exact entropy: alpha rises while the entropy is
-                # below its target, and falls while it is above.
-                entropy = self.policy_entropy(first_states(replay_data.observations, ENTROPY_STATES))
+            if self.ent_coef_optimizer is not None:
+                entropy, ent_coef_loss, stopped = self._ent_coef_step(replay_data.observations)
                 entropies.append(entropy)
-                ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
-                ent_coef_losses.append(ent_coef_loss.detach())
-                self.ent_coef_optimizer.zero_grad()
-                ent_coef_loss.backward()
-                self.ent_coef_optimizer.step()
-                at_bound.append(self._apply_log_ent_coef())
+                ent_coef_losses.append(ent_coef_loss)
+                at_bound.append(stopped)
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
@@ -431,21 +383,6 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
                 self._update_particles(replay_data.observations)
 
         self._record(critic_losses, q_means, target_entropies, entropies, ent_coef_losses, at_bound)
-
-    @th.no_grad()
-    def _apply_log_ent_coef(self) -> th.Tensor:
-        """
-        Clamp log alpha into ``ENT_COEF_BOUNDS`` and copy alpha into the policy, which acts and saves with it.
-
-        :return: whether the clamp moved log alpha (a bool tensor: reading it would wait on the device)
-        """
-        assert self.log_ent_coef is not None, "only ent_coef='auto' learns log alpha"
-        low, high = ENT_COEF_BOUNDS
-        clamped = self.log_ent_coef.clamp(math.log(low), math.log(high))
-        moved = clamped.ne(self.log_ent_coef).any()
-        self.log_ent_coef.copy_(clamped)
-        self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
-        return moved
 
     def soft_target(
         self,
@@ -478,29 +415,6 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         next_q_values = self.target_evaluator(features, actions).amin(dim=0)
         next_values = (soft_value(next_q_values, ent_coef) + correction).unsqueeze(-1)
         return rewards + (1 - dones) * discounts * next_values, next_q_values
-
-    @th.no_grad()
-    def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
-        """
-        The mean entropy of the policy that acts, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
-        draw of the online particles, over all N of them, on the states ``s`` of a batch: what
-        ``ent_coef="auto"`` drives towards ``target_entropy``, as SAC drives the entropy of its acting policy.
-
-        Not the soft target's softmax (target critic, target particles, on s'), which comes free with the target:
-        the constraint is on how the agent explores, the target's softmax lags behind the acting one by the
-        Polyak averaging, and with ``target_subset=K`` it spans only K particles, whose entropy cannot reach
-        ``0.5 log N`` when K < sqrt(N). The price: one more evaluation per gradient step, which ``train`` makes
-        on ``ENTROPY_STATES`` of the batch's states.
-
-        :param observations: a batch of observations
-        :return: the mean entropy, a scalar
-        """
-        assert self._entropy_evaluator is not None, "only ent_coef='auto' evaluates the acting policy on a batch"
-        self._entropy_evaluator.sync()
-        features = self.critic.extract_features(observations, self.critic.features_extractor)
-        actions, _ = self.particles.sample()
-        q_values = self._entropy_evaluator(features, actions).mean(dim=0)
-        return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
 
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
         """
@@ -562,25 +476,7 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
         at_bound: list[th.Tensor],
     ) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
-        if ent_coef_losses:
-            self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
-        if entropies:
-            self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
-        if at_bound:
-            fraction = th.stack(at_bound).float().mean().item()
-            # The fraction of this call's alpha steps that the bounds stopped: alpha stopped moving there, and why.
-            self.logger.record("train/ent_coef_at_bound", fraction)
-            if fraction > 0 and not self._ent_coef_bound_warned:
-                self._ent_coef_bound_warned = True
-                entropy = th.stack(entropies).mean().item()
-                warnings.warn(
-                    f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The "
-                    f"policy's entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): "
-                    "this happens when several particles give the same action (d_min=0, resampling='none', or means "
-                    "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
-                    RuntimeWarning,
-                )
+        self._record_ent_coef(entropies, ent_coef_losses, at_bound)
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
@@ -661,20 +557,10 @@ class SAP(DeferredReplayBufferMixin, OffPolicyAlgorithm):
             params = dict(load_path_or_dict)
         else:
             _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
-        if self.ent_coef_optimizer is None:
-            params.pop("ent_coef_optimizer", None)
-        elif "ent_coef_optimizer" not in params:
-            params["ent_coef_optimizer"] = self.ent_coef_optimizer.state_dict()
+        params = self._ent_coef_params(params)
         super().set_parameters(params, exact_match=exact_match, device=device)
-        with th.no_grad():
-            if self.log_ent_coef is None:
-                self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
-            else:
-                self.log_ent_coef.copy_(self.policy.ent_coef_tensor.log().view_as(self.log_ent_coef))
-                self._apply_log_ent_coef()
+        self._sync_ent_coef()
         self.target_evaluator.sync()
-        if self._entropy_evaluator is not None:
-            self._entropy_evaluator.sync()
 
     def learn(
         self: SelfSAP,
