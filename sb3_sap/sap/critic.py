@@ -129,23 +129,27 @@ class ParticleCritic(BaseModel):
         # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
         linears = [[cast(nn.Linear, module) for module in head[1::2]] for head in heads]
         state_part = th.stack(state_parts)
+        # Transposed once here, so that each evaluation is one batched product per layer.
         action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers]).detach()
+        action_weight_t = action_weight.mT
         layers = [
             (th.stack([head[i].weight for head in linears]).detach(), th.stack([head[i].bias for head in linears]).detach())
             for i in range(len(linears[0]))
         ]
+        layers_t = [(weight.mT, bias.unsqueeze(1)) for weight, bias in layers]
+        last_weight = layers[-1][0]
 
         @th.no_grad()
         def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
             # Forward, keeping each ReLU's mask for the backward pass.
-            hidden, masks = th.baddbmm(state_part, actions.expand(self.n_critics, -1, -1), action_weight.mT), []
-            for weight, bias in layers:
+            hidden, masks = th.baddbmm(state_part, actions.expand(self.n_critics, -1, -1), action_weight_t), []
+            for weight_t, bias in layers_t:
                 masks.append(hidden > 0)
-                hidden = th.baddbmm(bias.unsqueeze(1), hidden.relu(), weight.mT)
+                hidden = th.baddbmm(bias, hidden.relu_(), weight_t)
             # Backward from dQ/dQ = 1: through each Linear (its weight) and each ReLU (its mask).
-            gradient = layers[-1][0] * masks[-1]
+            gradient = last_weight * masks[-1]
             for (weight, _), mask in zip(reversed(layers[:-1]), reversed(masks[:-1]), strict=True):
-                gradient = th.bmm(gradient, weight) * mask
+                gradient = th.bmm(gradient, weight).mul_(mask)
             return hidden.squeeze(-1).mean(dim=0), th.bmm(gradient, action_weight).mean(dim=0)
 
         return q_and_gradient

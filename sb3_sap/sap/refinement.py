@@ -9,6 +9,7 @@ how SAP acts, not what it learns: the soft target and the particle step stay the
 from collections.abc import Callable
 
 import torch as th
+from torch.nn import functional as F
 
 # A gradient shorter than this counts as zero: the action stays where it is.
 GRADIENT_EPSILON = 1e-12
@@ -49,15 +50,17 @@ def refine_actions(q_and_gradient: QAndGradient, actions: th.Tensor, n_steps: in
     if n_steps == 0:
         return actions
     current = actions.detach()
-    steps = th.full(current.shape[:1], step_size, dtype=current.dtype, device=current.device)
+    steps = th.full((current.shape[0], 1), step_size, dtype=current.dtype, device=current.device)
     q_current, gradient = q_and_gradient(current)
     for _ in range(n_steps):
-        direction = gradient / gradient.norm(dim=-1, keepdim=True).clamp_min(GRADIENT_EPSILON)
-        candidate = (current + steps.unsqueeze(-1) * direction).clamp(-1.0, 1.0)
+        # The gradient's direction: gradient / max(|gradient|, GRADIENT_EPSILON).
+        direction = F.normalize(gradient, dim=-1, eps=GRADIENT_EPSILON)
+        candidate = th.addcmul(current, steps, direction).clamp_(-1.0, 1.0)
         q_candidate, candidate_gradient = q_and_gradient(candidate)
         better = q_candidate > q_current
-        current = th.where(better.unsqueeze(-1), candidate, current)
+        rows = better.unsqueeze(-1)
+        current = th.where(rows, candidate, current)
         q_current = th.where(better, q_candidate, q_current)
-        gradient = th.where(better.unsqueeze(-1), candidate_gradient, gradient)
-        steps = th.where(better, steps, steps / 2)
+        gradient = th.where(rows, candidate_gradient, gradient)
+        steps = th.where(rows, steps, steps / 2)
     return current
