@@ -101,9 +101,10 @@ def test_the_readme_states_only_measured_returns():
 
 def test_the_sap_page_lists_every_logged_key():
     """Every ``train/`` key that SAP logs has a row in the docs' TensorBoard table, and no row names a key it does not log."""
-    logged = set(re.findall(r'logger\.record\(\s*"(train/\w+)"', (ROOT / "sb3_sap" / "sap" / "sap.py").read_text()))
+    sources = "".join(path.read_text() for path in (ROOT / "sb3_sap" / "sap").glob("*.py"))
+    logged = set(re.findall(r'logger\.record\(\s*"(train/\w+)"', sources))
     documented = set(re.findall(r"^\| `(train/\w+)` \|", (DOCS / "modules" / "sap.md").read_text(), re.MULTILINE))
-    assert logged, "no logger.record('train/...') call found in sb3_sap/sap/sap.py"
+    assert logged, "no logger.record('train/...') call found in sb3_sap/sap/"
     assert logged == documented, f"logged only: {logged - documented}; documented only: {documented - logged}"
 
 
