@@ -132,6 +132,14 @@ def global_numpy_seed(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
+def iqm_and_mean(scores: dict[str, np.ndarray], reps: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """:return: rliable's IQM and mean of each (runs x tasks) score matrix, and their 95% stratified bootstrap intervals"""
+    with global_numpy_seed(0):
+        return rly.get_interval_estimates(
+            scores, lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)]), reps=reps
+        )
+
+
 def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str]:
     """rliable's IQM and mean of normalised scores with 95% stratified bootstrap intervals, and the profile."""
     folders = [folder for folder in ("sap", *BASELINES) if any((folder, env) in groups for env in envs)]
@@ -153,11 +161,7 @@ def aggregate(groups: Groups, envs: list[str], out: Path, reps: int) -> list[str
     if not scores:
         return [*lines, "Missing: no algorithm has runs on a task with a random score and a reference.", *notes]
 
-    def iqm_and_mean(x: np.ndarray) -> np.ndarray:
-        return np.array([metrics.aggregate_iqm(x), metrics.aggregate_mean(x)])
-
-    with global_numpy_seed(0):
-        points, intervals = rly.get_interval_estimates(scores, iqm_and_mean, reps=reps)
+    points, intervals = iqm_and_mean(scores, reps)
     lines += [
         f"Tasks: {', '.join(tasks)}; {reps:,} stratified bootstrap samples.",
         "",
@@ -233,4 +237,3 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         draw = partial(curves_figure, groups, ["sap", *BASELINES], env_id, title=title)
         add(f"{title}, {env_id}", f"{figure or 'curves'}_{env_id}", draw, f"SAP or a baseline on {env_id}")
     return lines
-

@@ -42,6 +42,16 @@ PROTOCOL: dict[str, dict[str, Any]] = {
     "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": ()},
     CHEETAH: {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": tuple(v for v in VARIANTS if v != "default")},
 }
+# The suite that SAP's defaults answer to (its reach across tasks): each task's budget; seeds as the short protocol's.
+SUITE = {
+    CHEETAH: 50_000,
+    "Hopper-v4": 50_000,
+    "Walker2d-v4": 50_000,
+    "Ant-v4": 50_000,
+    "Swimmer-v4": 50_000,
+    "InvertedDoublePendulum-v4": 50_000,
+    "Reacher-v4": 20_000,
+}
 # The paper's own protocol, which benchmarks/results/cost.md prices: 1M steps, the authors' five seeds, these tasks
 # for every algorithm, HalfCheetah-v4 alone for the variants.
 PAPER_STEPS = 1_000_000

@@ -38,11 +38,10 @@ def table(groups: Groups, folders: list[str], envs: list[str]) -> list[str]:
             finals = [run.final for run in runs]
             rates = [run.record["steps_per_second"] for run in runs if "steps_per_second" in run.record]
             size = runs[0].record["parameters"].get("total")
+            # The random policy trains nothing: no rate, no parameters, no warm-up to cap.
+            trained = f"{np.mean(rates):.0f} | {f'{size:,}' if size else '-'} | {budget_rule(runs)}" if rates else "- | - | -"
             rows.append(
-                f"| {env_id} | {label(folder)} | {np.mean(finals):.1f} ± {np.std(finals):.1f} | {len(runs)} | "
-                f"{np.mean(rates):.0f} | {f'{size:,}' if size else '-'} | {budget_rule(runs)} |"
-                if rates
-                else f"| {env_id} | {label(folder)} | {np.mean(finals):.1f} ± {np.std(finals):.1f} | {len(runs)} | - | - | - |"
+                f"| {env_id} | {label(folder)} | {np.mean(finals):.1f} ± {np.std(finals):.1f} | {len(runs)} | {trained} |"
             )
     return rows
 
@@ -95,6 +94,7 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
 
 KINDS: dict[str, Callable[..., list[str]]] = {
     "against_sac": tables.against_sac,
+    "suite": tables.suite,
     "diagnosis": tables.diagnosis,
     "precision": tables.precision,
     "particles": tables.particles,

@@ -10,7 +10,7 @@ function's keyword arguments, with folders relative to ``benchmarks/results``.
 from dataclasses import dataclass, field
 from typing import Any
 
-from benchmarks.protocol import CHEETAH
+from benchmarks.protocol import CHEETAH, SUITE
 
 
 @dataclass(frozen=True)
@@ -125,6 +125,9 @@ TABLES = [
     ),
     against_sac("per_state.md", "halfcheetah/refine-5", [CHEETAH], section="halfcheetah-refine-5"),
     against_sac("per_state.md", "hopper/refine-5", ["Hopper-v4"], section="hopper-refine-5", decimals=1),
+    # The suite: SAP's defaults as they are, and the candidate default, against SAC, normalised by the random policy.
+    Table("suite.md", "suite-defaults", "suite", {"records": "records", "budgets": SUITE}),
+    Table("suite.md", "suite-refine-5", "suite", {"records": "suite/refine-5", "budgets": SUITE}),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),

@@ -17,6 +17,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, shown
+from benchmarks.figures import iqm_and_mean
 from benchmarks.protocol import (
     AUTHORS_SEEDS,
     BASELINES,
@@ -66,6 +67,12 @@ def measured(record: str) -> list[str]:
     return [*data["before"], *table, *data["after"]]
 
 
+def sap_beside(records: str, others: str) -> dict[tuple[str, str], list[Run]]:
+    """:return: SAP's runs from ``records`` and every other algorithm's (SAC, random) from ``others``"""
+    groups = {key: runs for key, runs in load_runs(RESULTS / others).items() if key[0] != "sap"}
+    return groups | {key: runs for key, runs in load_runs(RESULTS / records).items() if key[0] == "sap"}
+
+
 def entry_kind(env_id: str) -> str:
     """:return: where SAP's values for the task come from, in words"""
     if env_id in TUNED_ON:
@@ -94,9 +101,7 @@ def against_sac(
     :param label: what the "SAP's values" column says (default: where sap.yml's values for the task come from)
     :param decimals: decimals of the returns
     """
-    groups = load_runs(RESULTS / records)
-    if sac_records is not None:
-        groups = {**load_runs(RESULTS / sac_records), **{key: runs for key, runs in groups.items() if key[0] == "sap"}}
+    groups = sap_beside(records, sac_records or records)
     lines = [
         "| task | SAP's values | SAC per seed | SAP per seed | SAC mean | SAP mean | SAP - SAC | SAP / SAC "
         f"| normalised SAP | at least {RATIO}x |",
@@ -104,24 +109,19 @@ def against_sac(
     ]
     missing, used = [], []
     for env_id in envs:
-        sac_runs, sap_runs = (
-            [run for run in groups.get((folder, env_id), []) if run.record["n_timesteps"] == budget]
-            for folder in ("sac", "sap")
-        )
-        sac, sap = ({run.record["seed"]: run.final for run in runs} for runs in (sac_runs, sap_runs))
-        seeds = sac.keys() & sap.keys()
-        sac, sap = ({seed: value for seed, value in runs.items() if seed in seeds} for runs in (sac, sap))
-        sac_runs, sap_runs = ([run for run in runs if run.record["seed"] in seeds] for runs in (sac_runs, sap_runs))
-        if not sac or not sap:
-            missing.append(f"{env_id}: " + ", ".join(name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs))
+        sap_runs, sac_runs, lacking = paired_runs(groups, env_id, budget)
+        if lacking:
+            missing.append(f"{env_id}: " + ", ".join(lacking))
             continue
         used += sac_runs + sap_runs
-        sac_mean, sap_mean = float(np.mean(list(sac.values()))), float(np.mean(list(sap.values())))
+        sac_mean, sap_mean = (float(np.mean([run.final for run in runs])) for runs in (sac_runs, sap_runs))
         ratio = f"{sap_mean / sac_mean:.2f}" if sac_mean > 0 else "n/a (SAC's mean <= 0)"
         random = random_score(groups, env_id)
         normalised = f"{(sap_mean - random) / (sac_mean - random):.2f}" if random is not None and sac_mean != random else "n/a"
         verdict = ("yes" if sap_mean >= RATIO * sac_mean else "no") if sac_mean > 0 else "n/a"
-        per_seed = [", ".join(f"{seed}: {value:.{decimals}f}" for seed, value in sorted(runs.items())) for runs in (sac, sap)]
+        per_seed = [
+            ", ".join(f"{run.record['seed']}: {run.final:.{decimals}f}" for run in runs) for runs in (sac_runs, sap_runs)
+        ]
         overrides = sorted({f"{key}={value!r}" for run in sap_runs for key, value in run.record["hyperparams"].items()})
         values = label or entry_kind(env_id) + (f", with {', '.join(overrides)}" if overrides else "")
         lines.append(
@@ -134,6 +134,62 @@ def against_sac(
         f"Records: {records_of(used)}; final return = the last evaluation's mean over its deterministic episodes. "
         f"{BUDGET_RULE}, for both.  "
     )
+    return [caption, describe(used), "", *lines] if used else lines
+
+
+def paired_runs(groups: dict[tuple[str, str], list[Run]], env_id: str, budget: int) -> tuple[list[Run], list[Run], list[str]]:
+    """:return: SAP's and SAC's runs of ``budget`` steps on the task, on the seeds both have, and which of the two
+    has no run at all (or, where both have runs but no seed in common, that)"""
+    sap, sac = (
+        [run for run in groups.get((algo, env_id), []) if run.record["n_timesteps"] == budget] for algo in ("sap", "sac")
+    )
+    seeds = {run.record["seed"] for run in sap} & {run.record["seed"] for run in sac}
+    lacking = [name for name, runs in (("SAC", sac), ("SAP", sap)) if not runs] or ([] if seeds else ["no seed in common"])
+    return [run for run in sap if run.record["seed"] in seeds], [run for run in sac if run.record["seed"] in seeds], lacking
+
+
+def suite(records: str, budgets: dict[str, int], sac_records: str = "records", reps: int = 10_000) -> list[str]:
+    """
+    SAP's runs on a suite of tasks, each normalised by SAC's mean and the random policy's on the same seeds and budget:
+    ``(SAP - random) / (SAC - random)``, with the bar of :data:`RATIO` on each task, rliable's IQM over runs x tasks
+    (95% stratified bootstrap interval) and the trained parameters of both (target networks not counted).
+
+    :param records: the folder of SAP's runs
+    :param budgets: the tasks and each one's training steps
+    :param sac_records: the folder of SAC's and the random policy's runs
+    :param reps: bootstrap samples of the IQM's interval
+    """
+    groups = sap_beside(records, sac_records)
+    lines = [
+        f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    scores, used, missing = {}, [], []
+    for env_id, budget in budgets.items():
+        sap, sac, lacking = paired_runs(groups, env_id, budget)
+        random = random_score(groups, env_id)
+        if lacking or random is None:
+            missing.append(f"{env_id} ({', '.join([*lacking, *(['random'] if random is None else [])])})")
+            continue
+        used += sap + sac
+        sac_mean = float(np.mean([run.final for run in sac]))
+        scores[env_id] = [(run.final - random) / (sac_mean - random) for run in sap]
+        normalised = float(np.mean(scores[env_id]))
+        per_seed = ", ".join(f"{run.record['seed']}: {run.final:.1f}" for run in sap)
+        counts = [f"{runs[0].record['parameters']['total']:,}" for runs in (sap, sac)]
+        lines.append(
+            f"| {env_id} | {budget:,} | {per_seed} | {sac_mean:.1f} | {random:.1f} | {normalised:.2f} "
+            f"| {'yes' if normalised >= RATIO else 'no'} | {counts[0]} | {counts[1]} |"
+        )
+    if scores:
+        n_runs = min(map(len, scores.values()))
+        points, intervals = iqm_and_mean({"SAP": np.array([task[:n_runs] for task in scores.values()]).T}, reps)
+        (iqm, mean), ((low, _), (high, _)) = points["SAP"], intervals["SAP"]
+        lines += ["", f"IQM of the normalised scores: {iqm:.2f} [{low:.2f}, {high:.2f}]; mean {mean:.2f} ({n_runs} runs x "]
+        lines[-1] += f"{len(scores)} tasks, 95% intervals from {reps:,} stratified bootstrap samples)."
+    if missing:
+        lines += ["", "Missing: " + "; ".join(missing) + "."]
+    caption = f"Records: {records_of(used)}. {BUDGET_RULE}, for both.  "
     return [caption, describe(used), "", *lines] if used else lines
 
 
