@@ -150,9 +150,10 @@ def paired_runs(groups: dict[tuple[str, str], list[Run]], env_id: str, budget: i
 
 def suite(records: str, budgets: dict[str, int], sac_records: str = "records", reps: int = 10_000) -> list[str]:
     """
-    SAP's runs on a suite of tasks, each normalised by SAC's mean and the random policy's on the same seeds and budget:
-    ``(SAP - random) / (SAC - random)``, with the bar of :data:`RATIO` on each task, rliable's IQM over runs x tasks
-    (95% stratified bootstrap interval) and the trained parameters of both (target networks not counted).
+    SAP's runs on a suite of tasks, each normalised by SAC's mean on the same seeds and budget and the random policy's
+    mean: ``(SAP - random) / (SAC - random)``, with the bar of :data:`RATIO` on each task, rliable's IQM over runs x tasks
+    (95% stratified bootstrap interval; a task with more runs than another gives only its first seeds to it) and the
+    trained parameters of both (target networks not counted).
 
     :param records: the folder of SAP's runs
     :param budgets: the tasks and each one's training steps
@@ -168,15 +169,17 @@ def suite(records: str, budgets: dict[str, int], sac_records: str = "records", r
     for env_id, budget in budgets.items():
         sap, sac, lacking = paired_runs(groups, env_id, budget)
         random = random_score(groups, env_id)
-        if lacking or random is None:
-            missing.append(f"{env_id} ({', '.join([*lacking, *(['random'] if random is None else [])])})")
+        sac_mean = float(np.mean([run.final for run in sac])) if sac else math.nan
+        lacking += ["random"] if random is None else ["SAC above the random score"] if sac_mean == random else []
+        if lacking:
+            missing.append(f"{env_id} ({', '.join(lacking)})")
             continue
+        assert random is not None
         used += sap + sac
-        sac_mean = float(np.mean([run.final for run in sac]))
         scores[env_id] = [(run.final - random) / (sac_mean - random) for run in sap]
         normalised = float(np.mean(scores[env_id]))
         per_seed = ", ".join(f"{run.record['seed']}: {run.final:.1f}" for run in sap)
-        counts = [f"{runs[0].record['parameters']['total']:,}" for runs in (sap, sac)]
+        counts = [f"{runs[0].record['parameters'].get('total', 0):,}" for runs in (sap, sac)]
         lines.append(
             f"| {env_id} | {budget:,} | {per_seed} | {sac_mean:.1f} | {random:.1f} | {normalised:.2f} "
             f"| {'yes' if normalised >= RATIO else 'no'} | {counts[0]} | {counts[1]} |"

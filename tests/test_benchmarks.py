@@ -403,7 +403,6 @@ def test_against_sac_table_from_the_tiny_grid(tiny_grid, tmp_path):
     assert tables.against_sac(str(folder), 300, [ENV])[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
 
 
-
 def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path):
     folder, _ = tiny_grid
     returns = final_returns(folder)
@@ -411,11 +410,14 @@ def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path
     lines = tables.suite(str(folder), {ENV: 200, "Hopper-v4": 50_000}, sac_records=str(folder), reps=100)
     (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
     assert f"| {sac:.1f} | {random:.1f} | {(sap - random) / (sac - random):.2f} |" in row
-    assert any(line.startswith("IQM of the normalised scores: ") and "(2 runs x 1 tasks" in line for line in lines)
+    # With two runs on one task, the IQM is their mean.
+    iqm = f"IQM of the normalised scores: {(sap - random) / (sac - random):.2f} ["
+    assert any(line.startswith(iqm) and "(2 runs x 1 tasks" in line for line in lines)
     assert lines[-1] == "Missing: Hopper-v4 (SAC, SAP, random)."
     # A candidate's folder without SAP runs takes none of the other folder's: it has nothing to compare.
     shutil.copytree(folder / "sac", tmp_path / "sac")
     assert tables.suite(str(tmp_path), {ENV: 200}, sac_records=str(folder))[-1] == f"Missing: {ENV} (SAP)."
+
 
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
     from benchmarks.training import execute

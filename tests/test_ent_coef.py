@@ -7,7 +7,7 @@ import pytest
 import torch as th
 
 from sb3_sap import SAP
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, TARGET_ENTROPY_FRACTION
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
 
 SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
 
@@ -121,3 +121,13 @@ def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch):
     monkeypatch.setattr(model, "policy_entropy", lambda observations: seen.append(len(observations)) or entropy(observations))
     model.learn(model.learning_starts + 5)
     assert seen and set(seen) == {ENTROPY_STATES}
+
+
+def test_the_entropy_slice_spans_the_batch():
+    # HER's batches put real transitions first: the slice takes states from the whole batch, of every key.
+    batch = th.arange(256).unsqueeze(-1)
+    taken = spread_states(batch, ENTROPY_STATES)
+    assert taken.shape == (ENTROPY_STATES, 1) and taken[0] == 0 and taken[-1] >= 256 - 256 // ENTROPY_STATES
+    taken = spread_states({"observation": batch, "goal": batch + 1000}, ENTROPY_STATES)
+    assert th.equal(taken["goal"] - 1000, taken["observation"]) and len(taken["goal"]) == ENTROPY_STATES
+    assert th.equal(spread_states(batch[:10], ENTROPY_STATES), batch[:10])

@@ -56,22 +56,32 @@ def acting_q(policy, features):
 
 
 @pytest.mark.parametrize(
-    "net_arch, n_critics, activation_fn",
-    [([32], 1, nn.ReLU), ([32, 16], 2, nn.ReLU), ([8, 8, 8], 3, nn.ReLU), ([16], 2, nn.Tanh)],
+    "env_id, net_arch, n_critics, activation_fn",
+    [
+        ("Pendulum-v1", [32], 1, nn.ReLU),
+        ("Reacher-v4", [32, 16], 2, nn.ReLU),
+        ("HalfCheetah-v4", [8, 8, 8], 3, nn.ReLU),
+        ("Reacher-v4", [16], 2, nn.Tanh),
+    ],
 )
-def test_the_hand_made_gradient_is_autograds(net_arch, n_critics, activation_fn):
+def test_the_hand_made_gradient_is_autograds(env_id, net_arch, n_critics, activation_fn):
     # Trained a little, so that some ReLUs are off, and in float64 so that only a wrong formula shows.
-    model = small_model(policy_kwargs=dict(net_arch=net_arch, n_critics=n_critics, activation_fn=activation_fn))
+    policy_kwargs = dict(net_arch=net_arch, n_critics=n_critics, activation_fn=activation_fn)
+    model = SAP("MlpPolicy", env_id, n_particles=8, learning_starts=0, policy_kwargs=policy_kwargs, seed=0)
     model.learn(200)
     critic = model.policy.critic.double()
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(64)]), dtype=th.float64)
     features = critic.extract_features(observations, critic.features_extractor).double()
-    actions = th.rand(64, 1, dtype=th.float64) * 2 - 1
+    actions = th.rand(64, model.action_space.shape[0], dtype=th.float64) * 2 - 1
     q, gradient = critic.mean_q_and_gradient(features)(actions)
     q_reference, gradient_reference = autograd_q_and_gradient(lambda a: critic.q_actions(features, a).mean(dim=0))(actions)
     th.testing.assert_close(q, q_reference)
     th.testing.assert_close(gradient, gradient_reference)
     assert gradient.abs().min() < gradient.abs().max() and not q.requires_grad and not gradient.requires_grad
+    if activation_fn is nn.ReLU:
+        # Some units are off for some rows: the masks matter.
+        first = critic.state_layers[0](features) + critic.action_layers[0](actions)
+        assert 0 < (first > 0).double().mean() < 1
 
 
 def small_model(**kwargs) -> SAP:

@@ -22,15 +22,22 @@ TARGET_ENTROPY_FRACTION = 0.5
 # finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
 ENT_COEF_BOUNDS = (1e-6, 1e6)
 # alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many of
-# the batch's states (a random sample too) it costs an eighth of a 256-state batch, and its mean is the same.
+# the batch's states it costs an eighth of a 256-state batch, and estimates the same mean.
 ENTROPY_STATES = 32
 
 
-def first_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
-    """:return: the first ``n_states`` of a batch of observations (of each key's, for a dict)"""
+def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
+    """
+    :return: ``n_states`` of a batch of observations, evenly spaced through it (each key's, for a dict): a batch
+        may be ordered, as HER's is (real transitions first, relabelled ones after)
+    """
+
+    def spread(values: th.Tensor) -> th.Tensor:
+        return values[:: max(1, values.shape[0] // n_states)][:n_states]
+
     if isinstance(observations, dict):
-        return {key: value[:n_states] for key, value in observations.items()}
-    return observations[:n_states]
+        return {key: spread(value) for key, value in observations.items()}
+    return spread(observations)
 
 
 class LearnedEntCoefMixin:
@@ -83,7 +90,7 @@ class LearnedEntCoefMixin:
         :return: the entropy, the loss, and whether the bounds stopped alpha (tensors: reading them would wait)
         """
         assert self.log_ent_coef is not None and self.ent_coef_optimizer is not None, "only ent_coef='auto' learns alpha"
-        entropy = self.policy_entropy(first_states(observations, ENTROPY_STATES))
+        entropy = self.policy_entropy(spread_states(observations, ENTROPY_STATES))
         ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
         self.ent_coef_optimizer.zero_grad()
         ent_coef_loss.backward()

@@ -46,6 +46,7 @@ from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
+
 class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     """
     Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
@@ -90,10 +91,10 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, a float > 0 (fixed),
         or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of the particle softmax
         tracks ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead
-        of 1.0. Learned, alpha follows the reward's scale; it is kept inside ``ENT_COEF_BOUNDS``, and a loaded or
+        of 1.0. Learned, alpha follows the reward's scale; it is kept inside ``ent_coef.ENT_COEF_BOUNDS``, and a loaded or
         transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
-        It lies in ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)`` (see that constant)
+        It lies in ``[0, log N]``; ``"auto"`` is ``ent_coef.TARGET_ENTROPY_FRACTION * log(N)``
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95), or
         ``"auto"``: the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions); ``d_min_`` holds the value in use.
