@@ -128,6 +128,24 @@ TABLES = [
     # The suite: SAP's defaults as they are, and the candidate default, against SAC, normalised by the random policy.
     Table("suite.md", "suite-defaults", "suite", {"records": "records", "budgets": SUITE}),
     Table("suite.md", "suite-refine-5", "suite", {"records": "suite/refine-5", "budgets": SUITE}),
+    # d_min "auto" is 0.95 exactly for N = 8 in 6 dimensions, so on the 6-D tasks the refine-5 runs are this candidate's.
+    Table(
+        "suite.md",
+        "suite-refine-5-d_min-auto",
+        "suite",
+        {
+            "records": "suite/refine-5-d_min-auto",
+            "budgets": SUITE,
+            "runs_of": dict.fromkeys([CHEETAH, "Walker2d-v4"], "suite/refine-5"),
+        },
+    ),
+    # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
+    Table(
+        "suite.md",
+        "suite-fixed",
+        "suite",
+        {"records": "suite/refine-5-fixed", "budgets": {"Reacher-v4": 20_000, CHEETAH: 50_000}},
+    ),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),

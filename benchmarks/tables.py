@@ -148,7 +148,13 @@ def paired_runs(groups: dict[tuple[str, str], list[Run]], env_id: str, budget: i
     return [run for run in sap if run.record["seed"] in seeds], [run for run in sac if run.record["seed"] in seeds], lacking
 
 
-def suite(records: str, budgets: dict[str, int], sac_records: str = "records", reps: int = 10_000) -> list[str]:
+def suite(
+    records: str,
+    budgets: dict[str, int],
+    sac_records: str = "records",
+    reps: int = 10_000,
+    runs_of: dict[str, str] | None = None,
+) -> list[str]:
     """
     SAP's runs on a suite of tasks, each normalised by SAC's mean on the same seeds and budget and the random policy's
     mean: ``(SAP - random) / (SAC - random)``, with the bar of :data:`RATIO` on each task, rliable's IQM over runs x tasks
@@ -159,8 +165,12 @@ def suite(records: str, budgets: dict[str, int], sac_records: str = "records", r
     :param budgets: the tasks and each one's training steps
     :param sac_records: the folder of SAC's and the random policy's runs
     :param reps: bootstrap samples of the IQM's interval
+    :param runs_of: tasks whose SAP runs come from another folder, by task: where a candidate's settings resolve to
+        those of runs already made (the spec says why)
     """
     groups = sap_beside(records, sac_records)
+    for env_id, folder in (runs_of or {}).items():
+        groups[("sap", env_id)] = load_runs(RESULTS / folder).get(("sap", env_id), [])
     lines = [
         f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
         "|---|---|---|---|---|---|---|---|---|",
