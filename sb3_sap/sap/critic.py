@@ -105,6 +105,17 @@ class ParticleCritic(BaseModel):
             ]
         )
 
+    @property
+    def relu_heads(self) -> bool:
+        """Whether every head is ReLU, Linear, ReLU, ..., Linear(-> 1), with biases: the network that the bfloat16
+        evaluation and the hand-made gradient compute (``activation_fn=nn.ReLU``, SAP's default)."""
+        heads = [list(cast(nn.Sequential, head)) for head in self.heads]
+        return all(
+            all(isinstance(module, nn.ReLU) for module in head[0::2])
+            and all(isinstance(module, nn.Linear) and module.bias is not None for module in head[1::2])
+            for head in heads
+        )
+
     def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
         """
         Q averaged over the critics, and its gradient in the action, for these states: what
@@ -116,19 +127,11 @@ class ParticleCritic(BaseModel):
         :param features: extracted features, shape ``(B, F)``
         :return: a function from actions ``(B, D)`` to ``(Q (B,), dQ/da (B, D))``
         """
-        state_parts = [state_layer(features).detach() for state_layer in self.state_layers]
-        heads = [list(cast(nn.Sequential, head)) for head in self.heads]
-        # Each head is ReLU, Linear, ReLU, ..., Linear(-> 1) unless activation_fn or the layers say otherwise.
-        alternating = all(
-            all(isinstance(module, nn.ReLU) for module in head[0::2])
-            and all(isinstance(module, nn.Linear) and module.bias is not None for module in head[1::2])
-            for head in heads
-        )
-        if not alternating:
+        if not self.relu_heads:
             return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
         # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
-        linears = [[cast(nn.Linear, module) for module in head[1::2]] for head in heads]
-        state_part = th.stack(state_parts)
+        linears = [[cast(nn.Linear, module) for module in list(cast(nn.Sequential, head))[1::2]] for head in self.heads]
+        state_part = th.stack([state_layer(features).detach() for state_layer in self.state_layers])
         # Transposed once here, so that each evaluation is one batched product per layer.
         action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers]).detach()
         action_weight_t = action_weight.mT

@@ -63,9 +63,9 @@ class ParticleQEvaluator:
 
     def _setup_bfloat16(self) -> None:
         self._fused = fused_linear_relu_available(self.critic.device)
+        if not self.critic.relu_heads:
+            raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
         for modules in self._heads:
-            if not all(isinstance(module, (nn.Linear, nn.ReLU)) for module in modules):
-                raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
             # head = ReLU, Linear, ReLU, ..., Linear(-> 1): the middle Linears, each followed by a ReLU.
             layers = []
             for module in modules[1:-1]:

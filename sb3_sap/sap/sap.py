@@ -16,7 +16,6 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
-from torch import nn
 from torch.nn import functional as F
 
 from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
@@ -323,8 +322,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
         if self.target_precision_ is None:
-            relu_critic = self.policy.activation_fn is nn.ReLU
-            self.target_precision_, reason = resolve_precision(self.target_precision, self.device, relu_critic)
+            self.target_precision_, reason = resolve_precision(self.target_precision, self.device, self.critic.relu_heads)
             if self.verbose >= 1:
                 resolved = f"the soft target runs in {self.target_precision_} ({reason})"
                 print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
