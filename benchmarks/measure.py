@@ -276,8 +276,14 @@ def export(args: argparse.Namespace, folder: Path) -> None:
         onnx_us = median_ms(lambda s=session, i=input_name: s.run(None, {i: obs}), 2000, warm=100) * 1e3
         sizes = [path.stat().st_size / 1024 for path in (onnx_path, script_path)]
         rows.append([name, f"{n_params:,}", f"{sizes[0]:.0f}", f"{onnx_us:.0f}", f"{sizes[1]:.0f}", f"{script_us:.0f}"])
-    columns = ["policy", "parameters in the graph", "ONNX (KiB)", "ONNX latency (us)", "TorchScript (KiB)"]
-    columns.append("TorchScript latency (us)")
+    columns = [
+        "policy",
+        "parameters in the graph",
+        "ONNX (KiB)",
+        "ONNX latency (us)",
+        "TorchScript (KiB)",
+        "TorchScript latency (us)",
+    ]
     after = [
         "",
         "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i)), so it is larger than",

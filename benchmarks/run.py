@@ -58,9 +58,12 @@ def build_grid(args: argparse.Namespace) -> list[RunSpec]:
 
 
 def load_records(log_folder: Path) -> dict[tuple[str, str, int], tuple[Path, dict[str, Any]]]:
-    """:return: every run's folder and record, by (algorithm folder, env, seed)"""
-    records = (json.loads(path.read_text()) | {"path": path.parent} for path in sorted(log_folder.glob(f"*/*/{RECORD}")))
-    return {(record["folder"], record["env_id"], record["seed"]): (record.pop("path"), record) for record in records}
+    """:return: every finished run's folder and record, by (algorithm folder, env, seed)"""
+    records = {}
+    for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
+        record = json.loads(path.read_text())
+        records[(record["folder"], record["env_id"], record["seed"])] = (path.parent, record)
+    return records
 
 
 @dataclass

@@ -69,8 +69,11 @@ def measured(record: str) -> list[str]:
 
 def sap_beside(records: str, others: str) -> dict[tuple[str, str], list[Run]]:
     """:return: SAP's runs from ``records`` and every other algorithm's (SAC, random) from ``others``"""
-    groups = {key: runs for key, runs in load_runs(RESULTS / others).items() if key[0] != "sap"}
-    return groups | {key: runs for key, runs in load_runs(RESULTS / records).items() if key[0] == "sap"}
+    found = load_runs(RESULTS / others)
+    sap = found if records == others else load_runs(RESULTS / records)
+    return {key: runs for key, runs in found.items() if key[0] != "sap"} | {
+        key: runs for key, runs in sap.items() if key[0] == "sap"
+    }
 
 
 def entry_kind(env_id: str) -> str:
@@ -169,8 +172,9 @@ def suite(
         those of runs already made (the spec says why)
     """
     groups = sap_beside(records, sac_records)
+    borrowed = {folder: load_runs(RESULTS / folder) for folder in set((runs_of or {}).values())}
     for env_id, folder in (runs_of or {}).items():
-        groups[("sap", env_id)] = load_runs(RESULTS / folder).get(("sap", env_id), [])
+        groups[("sap", env_id)] = borrowed[folder].get(("sap", env_id), [])
     lines = [
         f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -180,7 +184,7 @@ def suite(
         sap, sac, lacking = paired_runs(groups, env_id, budget)
         random = random_score(groups, env_id)
         sac_mean = float(np.mean([run.final for run in sac])) if sac else math.nan
-        lacking += ["random"] if random is None else ["SAC above the random score"] if sac_mean == random else []
+        lacking += ["random"] if random is None else ["SAC at the random score"] if sac_mean == random else []
         if lacking:
             missing.append(f"{env_id} ({', '.join(lacking)})")
             continue
