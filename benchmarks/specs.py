@@ -63,6 +63,16 @@ def against_sac(
     return Table(file, section, "against_sac", options, ENTRY_NOTE)
 
 
+def reacher(records: str, section: str, **kind: Any) -> Table:
+    """:return: a screen of acting per state: SAP's runs in ``records`` against SAC's on Reacher-v4 at 20k steps"""
+    return against_sac("per_state.md", records, ["Reacher-v4"], section=section, budget=20_000, decimals=1, **kind)
+
+
+def suite(section: str, records: str, budgets: dict[str, int] = SUITE, **kind: Any) -> Table:
+    """:return: the section ``suite-<section>`` of suite.md: SAP's runs in ``records`` normalised by SAC's"""
+    return Table("suite.md", f"suite-{section}", "suite", {"records": records, "budgets": budgets, **kind})
+
+
 SWIMMER, SHORT_TASKS = ["Swimmer-v4"], [CHEETAH, "Hopper-v4"]
 REACHER_SCREENS = ("gamma-0.99", "refine-5", "d_min-auto", "refine-5-d_min-auto")
 TABLES = [
@@ -107,45 +117,22 @@ TABLES = [
     # benchmarks.run, kept as they were printed.
     # Screens for acting per state: the default entry with one change each, on Reacher-v4 (20k steps) and
     # HalfCheetah-v4 (50k steps).
-    against_sac("per_state.md", "records", ["Reacher-v4"], section="reacher-default", budget=20_000, decimals=1),
-    *(
-        against_sac("per_state.md", f"reacher/{name}", ["Reacher-v4"], section=f"reacher-{name}", budget=20_000, decimals=1)
-        for name in REACHER_SCREENS
-    ),
+    reacher("records", "reacher-default"),
+    *(reacher(f"reacher/{name}", f"reacher-{name}") for name in REACHER_SCREENS),
     # Seeds 30 and 40, held out: SAC, the random policy and SAP's entry in reacher/held-out.
-    against_sac("per_state.md", "reacher/held-out", ["Reacher-v4"], budget=20_000, decimals=1, sac_records="reacher/held-out"),
-    against_sac(
-        "per_state.md",
-        "reacher/refine-5",
-        ["Reacher-v4"],
-        section="reacher-refine-5-held-out",
-        budget=20_000,
-        decimals=1,
-        sac_records="reacher/held-out",
-    ),
+    reacher("reacher/held-out", "per_state-held-out", sac_records="reacher/held-out"),
+    reacher("reacher/refine-5", "reacher-refine-5-held-out", sac_records="reacher/held-out"),
     against_sac("per_state.md", "halfcheetah/refine-5", [CHEETAH], section="halfcheetah-refine-5"),
     against_sac("per_state.md", "hopper/refine-5", ["Hopper-v4"], section="hopper-refine-5", decimals=1),
     # The suite: SAP's defaults as they are, and the candidate default, against SAC, normalised by the random policy.
-    Table("suite.md", "suite-defaults", "suite", {"records": "records", "budgets": SUITE}),
-    Table("suite.md", "suite-refine-5", "suite", {"records": "suite/refine-5", "budgets": SUITE}),
+    suite("defaults", "records"),
+    suite("refine-5", "suite/refine-5"),
     # d_min "auto" is 0.95 exactly for N = 8 in 6 dimensions, so on the 6-D tasks the refine-5 runs are this candidate's.
-    Table(
-        "suite.md",
-        "suite-refine-5-d_min-auto",
-        "suite",
-        {
-            "records": "suite/refine-5-d_min-auto",
-            "budgets": SUITE,
-            "runs_of": dict.fromkeys([CHEETAH, "Walker2d-v4"], "suite/refine-5"),
-        },
+    suite(
+        "refine-5-d_min-auto", "suite/refine-5-d_min-auto", runs_of=dict.fromkeys([CHEETAH, "Walker2d-v4"], "suite/refine-5")
     ),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
-    Table(
-        "suite.md",
-        "suite-fixed",
-        "suite",
-        {"records": "suite/refine-5-fixed", "budgets": {"Reacher-v4": 20_000, CHEETAH: 50_000}},
-    ),
+    suite("fixed", "suite/refine-5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     measured("throughput.md", "returns"),
