@@ -306,6 +306,7 @@ def test_get_set_parameters_and_set_env():
         (dict(n_critics=0), "n_critics"),
         (dict(warmup_steps=-1), "warmup_steps"),
         (dict(warmup_steps=0.5), "warmup_steps"),
+        (dict(warmup_actions="gaussian"), "warmup_actions"),
         (dict(refine_steps="some"), "refine_steps"),
         (dict(refine_step_size=-0.1), "refine_step_size"),
         # Fixed particles are never re-drawn: the two settings contradict each other.
@@ -437,6 +438,27 @@ def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(wa
     model.save(saved)
     saved.seek(0)
     assert SAP.load(saved).warmup_steps == warmup_steps
+
+
+def test_a_uniform_warm_up_acts_uniformly_in_the_box_and_then_the_policy_acts() -> None:
+    # Means at +-0.5 and tiny stds: the particles' warm-up would never leave [-0.6, 0.6].
+    model = SAP(
+        "MlpPolicy", "Pendulum-v1", n_particles=2, learning_starts=300, warmup_actions="uniform", sigma_max=0.01,
+        policy_kwargs=dict(net_arch=[8]), seed=0,
+    )  # fmt: skip
+    with th.no_grad():
+        model.particles.means.copy_(th.tensor([[-0.5], [0.5]]))
+    model.learn(400)
+    actions = model.replay_buffer.actions[:400, 0, 0]
+    warm_up, after = actions[:300], actions[300:]
+    # Uniform on [-1, 1]: about 40% of the draws beyond 0.6 in magnitude, and their mean square about 1/3.
+    assert (np.abs(warm_up) > 0.6).mean() > 0.25 and abs(np.square(warm_up).mean() - 1 / 3) < 0.08
+    # After it, the softmax policy acts from the particles, which the particle steps moved little (lr 1.9e-3).
+    assert np.abs(after).max() < 0.6
+    saved = io.BytesIO()
+    model.save(saved)
+    saved.seek(0)
+    assert SAP.load(saved).warmup_actions == "uniform"
 
 
 @pytest.mark.parametrize("loaded", [False, True], ids=["new", "loaded-without-env"])

@@ -10,6 +10,7 @@ from sb3_sap.sap.precision import TARGET_PRECISIONS
 
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
+WARMUP_ACTIONS = ("particles", "uniform")
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -69,6 +70,7 @@ def _is_whole_number(value: object) -> bool:
 
 def check_hyperparameters(
     warmup_steps: int | None,
+    warmup_actions: str,
     n_particles: int,
     target_entropy: float | str,
     d_min: float | str,
@@ -103,18 +105,20 @@ def check_hyperparameters(
         raise ValueError(f"d_min must be a float >= 0 or 'auto', got {d_min!r}")
     if not _is_number(sigma_max) or not sigma_max > 0:
         raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
-    if particle_update not in PARTICLE_UPDATE_MODES:
-        raise ValueError(f"particle_update must be one of {PARTICLE_UPDATE_MODES}, got {particle_update!r}")
-    if resampling not in RESAMPLING_MODES:
-        raise ValueError(f"resampling must be one of {RESAMPLING_MODES}, got {resampling!r}")
+    for name, value, modes in (
+        ("warmup_actions", warmup_actions, WARMUP_ACTIONS),
+        ("particle_update", particle_update, PARTICLE_UPDATE_MODES),
+        ("resampling", resampling, RESAMPLING_MODES),
+        ("target_precision", target_precision, TARGET_PRECISIONS),
+    ):
+        if value not in modes:
+            raise ValueError(f"{name} must be one of {modes}, got {value!r}")
     if particle_update == "none" and resampling != "none":
         # "none" is the authors' Fixed ablation: no particle step, no re-draw and no target-particle update.
         raise ValueError(
             f"particle_update='none' (fixed particles) cannot be combined with resampling={resampling!r}: "
             "fixed particles are never re-drawn, so pass resampling='none' too"
         )
-    if target_precision not in TARGET_PRECISIONS:
-        raise ValueError(f"target_precision must be one of {TARGET_PRECISIONS}, got {target_precision!r}")
     if not isinstance(compile_target, bool):
         raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
     if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):

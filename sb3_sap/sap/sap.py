@@ -73,6 +73,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         instead of its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
         ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
         setting is ``learning_starts=batch_size, warmup_steps=10_000``
+    :param warmup_actions: how SAP acts during the warm-up: ``"particles"`` (default, the authors': a uniformly
+        picked particle's Gaussian) or ``"uniform"`` (beyond the paper: uniform actions in the box, as SB3's SAC
+        acts before ``learning_starts``; the critic's first data then covers the box instead of N points)
     :param batch_size: minibatch size (default 256, as SAC's; authors' code: 100)
     :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106; paper and
         code: 0.001)
@@ -167,6 +170,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         buffer_size: int = 1_000_000,
         learning_starts: int = 10_000,
         warmup_steps: int | None = None,
+        warmup_actions: str = "particles",
         batch_size: int = 256,
         tau: float = 0.0106,
         gamma: float = 0.9995,
@@ -220,6 +224,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             setattr(self, name, settings[name])
         self.particle_learning_rate = particle_learning_rate
         self.warmup_steps = warmup_steps
+        self.warmup_actions = warmup_actions
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.d_min = d_min
@@ -304,6 +309,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     def _check_hyperparameters(self) -> None:
         check_hyperparameters(
             warmup_steps=self.warmup_steps,
+            warmup_actions=self.warmup_actions,
             n_particles=self.n_particles,
             target_entropy=self.target_entropy,
             d_min=self.d_min,
@@ -503,6 +509,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         if self.num_timesteps >= warmup_steps:
             # The softmax policy acts from here on, also before learning_starts when the warm-up is shorter.
             return super()._sample_action(0, action_noise, n_envs)
+        if self.warmup_actions == "uniform":
+            # SB3's warm-up: uniform actions (and the action noise, if any) until warmup_steps.
+            return super()._sample_action(warmup_steps, action_noise, n_envs)
         # Warm-up as in the authors' code: a uniformly picked particle's Gaussian, not a uniform action.
         # The particles are flat: the env gets actions of its own Box shape.
         action_shape = cast(tuple[int, ...], self.action_space.shape)
