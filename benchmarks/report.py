@@ -9,7 +9,6 @@ figures) from another folder of records. Nothing is trained: what the records la
 import argparse
 import shutil
 import tempfile
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -92,26 +91,14 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
     return [*lines, "## Missing from the short protocol", "", *(gaps or ["Nothing: every run of the protocol has a record."])]
 
 
-KINDS: dict[str, Callable[..., list[str]]] = {
-    "against_sac": tables.against_sac,
-    "suite": tables.suite,
-    "diagnosis": tables.diagnosis,
-    "precision": tables.precision,
-    "particles": tables.particles,
-    "tuning": tables.tuning,
-    "parameters": tables.parameters,
-    "cost": tables.cost,
-    "measured": tables.measured,
-}
-
-
 def write_table(spec: Table, out: Path, reps: int) -> None:
     """Write one spec's section (or, for the report, its whole file) under ``out``."""
     path = out / spec.file
     if spec.kind == "benchmark":
         path.write_text("\n".join(benchmark(spec.options["records"], out, reps)) + "\n")
         return
-    lines = KINDS[spec.kind](**spec.options)
+    # A kind is the function of benchmarks.tables of that name.
+    lines = getattr(tables, spec.kind)(**spec.options)
     write_section(path, spec.section, [*lines, *(["", spec.note] if spec.note else [])])
 
 

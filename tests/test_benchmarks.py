@@ -3,6 +3,7 @@
 Every run writes into pytest's tmp_path, never into the committed records.
 """
 
+import inspect
 import io
 import json
 import os
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 from filelock import FileLock
 
-from benchmarks import figures, measure, protocol, report, run, tables
+from benchmarks import figures, measure, protocol, report, run, specs, tables
 from benchmarks.records import Run, describe
 from benchmarks.training import RunSpec
 
@@ -464,3 +465,10 @@ def test_throughput_labels_come_from_the_runs(monkeypatch, tmp_path):
 @pytest.mark.slow
 def test_the_committed_results_are_what_their_records_give():
     assert report.differences() == [], "run python -m benchmarks all, and commit what it rewrites"
+
+
+def test_every_table_spec_names_a_kind_and_its_options():
+    # The report calls benchmarks.tables.<kind>(**options): a misspelt kind or option fails here, not at the report.
+    for spec in specs.TABLES:
+        if spec.kind != "benchmark":
+            inspect.signature(getattr(tables, spec.kind)).bind(**spec.options)
