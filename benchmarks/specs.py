@@ -131,6 +131,8 @@ TABLES = [
     suite(
         "refine-5-d_min-auto", "suite/refine-5-d_min-auto", runs_of=dict.fromkeys([CHEETAH, "Walker2d-v4"], "suite/refine-5")
     ),
+    # Screens on Ant-v4 (seed 0): the candidate with one more change each.
+    Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
     suite("fixed", "suite/refine-5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     measured("cost.md", "cost-rates", "cost-rates"),

@@ -231,25 +231,34 @@ def changes(run: Run) -> str:
     return ", ".join(f"{key} {value}" for key, value in sorted(differing.items())) or "(the authors' settings)"
 
 
-def diagnosis(records: str) -> list[str]:
+def overrides(run: Run) -> str:
+    """:return: the run's overrides of its hyperparameter file's entry (``-params``)"""
+    return ", ".join(f"{key} {value}" for key, value in sorted(run.record["hyperparams"].items())) or "(the entry)"
+
+
+def diagnosis(records: str, against: str = "the authors' HalfCheetah settings") -> list[str]:
     """
     One row per run of each configuration (a folder of records under ``records``): its evaluations and, from SB3's
     csv log, the diagnostics at the last particle step and the training episodes' return.
+
+    :param against: what the changes column compares each run with: the authors' HalfCheetah settings, or
+        ``"sap.yml's entry"`` (the run's own overrides of it)
     """
     lines = [
-        "| configuration | changes to the authors' HalfCheetah settings | task | seed | evaluations (every 5k steps) | final "
+        f"| configuration | changes to {against} | task | seed | evaluations (every 5k steps) | final "
         "| Q mean | entropy (exp H) | on surface | mean RMS | training return | steps/s |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     rows = []
     for config in sorted(path for path in (RESULTS / records).iterdir() if path.is_dir()):
         rows += [(run.final, config.name, env_id, run) for (_, env_id), runs in load_runs(config).items() for run in runs]
+    describe_changes = changes if against.startswith("the authors") else overrides
     for final, name, env_id, run in sorted(rows, key=lambda row: (row[2], row[0])):
         values = last_values(run)
         q, entropy, on_bound, rms = (values[key] for key in DIAGNOSTICS)
         curve = " ".join(f"{value:.0f}" for value in run.returns)
         lines.append(
-            f"| {name} | {changes(run)} | {env_id} | {run.record['seed']} | {curve} | {final:.0f} | {q:.1f} "
+            f"| {name} | {describe_changes(run)} | {env_id} | {run.record['seed']} | {curve} | {final:.0f} | {q:.1f} "
             f"| {entropy:.2f} ({np.exp(entropy):.0f}) | {on_bound:.2f} | {rms:.2f} "
             f"| {values['rollout/ep_rew_mean']:.0f} | {run.record['steps_per_second']:.0f} |"
         )
