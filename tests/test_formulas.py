@@ -471,3 +471,25 @@ def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path):
     loaded = SAP.load(tmp_path / "sap.zip")
     assert loaded.d_min == "auto" and loaded.d_min_ == model.d_min_
     assert SAP.load(tmp_path / "sap.zip", d_min=0.3).d_min_ == 0.3
+
+
+# --- particle_init_range --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("resampling", ["random", "dpp"])
+def test_means_start_and_are_redrawn_inside_the_init_range(resampling):
+    th.manual_seed(0)
+    particles = ActionParticles(64, 3, sigma_max=0.1, init_range=0.25)
+    start = particles.means.detach().clone()
+    assert start.abs().max() <= 0.25 and start.abs().max() > 0.2, "uniform in [-0.25, 0.25]^3, not a smaller box"
+    # d_min 2 exceeds every distance in the range: all particles but the kept ones are re-drawn.
+    assert int(particles.resample_(resampling, d_min=2.0)) > 0
+    redrawn = ~th.isclose(particles.means, start).all(dim=-1)
+    assert redrawn.any() and particles.means[redrawn].abs().max() <= 0.25
+
+
+def test_d_min_auto_scales_with_the_init_range():
+    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, particle_init_range=0.5)
+    assert model.d_min_ == pytest.approx(0.5 * auto_d_min(16, 1))
+    assert model.particles.means.abs().max() <= 0.5
+    assert SAP("MlpPolicy", "Pendulum-v1", d_min=0.3, particle_init_range=0.5).d_min_ == 0.3

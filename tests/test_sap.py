@@ -309,6 +309,8 @@ def test_get_set_parameters_and_set_env():
         (dict(warmup_actions="gaussian"), "warmup_actions"),
         (dict(refine_steps="some"), "refine_steps"),
         (dict(refine_step_size=-0.1), "refine_step_size"),
+        (dict(particle_init_range=0.0), "particle_init_range"),
+        (dict(particle_init_range=1.5), "particle_init_range"),
         # Fixed particles are never re-drawn: the two settings contradict each other.
         (dict(particle_update="none", resampling="random"), "particle_update='none'.*resampling='random'"),
         (dict(particle_update="none", resampling="dpp"), "particle_update='none'.*resampling='dpp'"),

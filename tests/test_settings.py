@@ -32,6 +32,7 @@ def test_both_routes_may_agree():
         (dict(n_critics=1), dict(n_critics=2), "n_critics"),
         (dict(n_particles=16), dict(n_particles=4), "n_particles"),
         (dict(sigma_max=0.1), dict(sigma_max=0.3), "sigma_max"),
+        (dict(particle_init_range=0.5), dict(particle_init_range=1.0), "particle_init_range"),
         # Not policy settings of the user's: the argument always has a value, so policy_kwargs can only repeat it.
         (dict(), dict(ent_coef=0.5), "ent_coef"),
         (dict(ent_coef="auto"), dict(ent_coef=0.1), "ent_coef"),

@@ -81,6 +81,7 @@ def check_hyperparameters(
     n_critics: int,
     refine_steps: int,
     refine_step_size: float,
+    particle_init_range: float,
     target_precision: str,
     target_subset: int | None,
     compile_target: bool,
@@ -103,16 +104,18 @@ def check_hyperparameters(
         raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
     if not (d_min == "auto" or (_is_number(d_min) and cast(float, d_min) >= 0)):
         raise ValueError(f"d_min must be a float >= 0 or 'auto', got {d_min!r}")
+    if not _is_number(particle_init_range) or not 0 < particle_init_range <= 1:
+        raise ValueError(f"particle_init_range must lie in (0, 1], got {particle_init_range!r}")
     if not _is_number(sigma_max) or not sigma_max > 0:
         raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
-    for name, value, modes in (
+    for name, mode, modes in (
         ("warmup_actions", warmup_actions, WARMUP_ACTIONS),
         ("particle_update", particle_update, PARTICLE_UPDATE_MODES),
         ("resampling", resampling, RESAMPLING_MODES),
         ("target_precision", target_precision, TARGET_PRECISIONS),
     ):
-        if value not in modes:
-            raise ValueError(f"{name} must be one of {modes}, got {value!r}")
+        if mode not in modes:
+            raise ValueError(f"{name} must be one of {modes}, got {mode!r}")
     if particle_update == "none" and resampling != "none":
         # "none" is the authors' Fixed ablation: no particle step, no re-draw and no target-particle update.
         raise ValueError(

@@ -139,18 +139,21 @@ class ActionParticles(nn.Module):
     :param n_particles: number of particles N (the paper's N_A)
     :param action_dim: action dimension D
     :param sigma_max: upper bound of every standard deviation; stds start uniform in ``[0, sigma_max]``
+    :param init_range: means start, and are re-drawn, uniform in ``[-init_range, init_range]^D`` (paper: 1, the
+        whole box)
     """
 
     optimizer: th.optim.Optimizer
     target_means: th.Tensor
     target_stds: th.Tensor
 
-    def __init__(self, n_particles: int, action_dim: int, sigma_max: float) -> None:
+    def __init__(self, n_particles: int, action_dim: int, sigma_max: float, init_range: float = 1.0) -> None:
         super().__init__()
         self.n_particles = n_particles
         self.action_dim = action_dim
         self.sigma_max = sigma_max
-        self.means = nn.Parameter(th.empty(n_particles, action_dim).uniform_(-1.0, 1.0))
+        self.init_range = init_range
+        self.means = nn.Parameter(th.empty(n_particles, action_dim).uniform_(-init_range, init_range))
         self.stds = nn.Parameter(th.empty(n_particles, action_dim).uniform_(0.0, sigma_max))
         self.register_buffer("target_means", self.means.detach().clone())
         self.register_buffer("target_stds", self.stds.detach().clone())
@@ -195,7 +198,7 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def resample_(self, mode: str, d_min: float) -> th.Tensor:
         """
-        Replace crowded particles (eq. 9). New means are uniform in the action box, new stds uniform in
+        Replace crowded particles (eq. 9). New means are uniform in ``[-init_range, init_range]^D``, new stds uniform in
         ``[0, sigma_max]``, and each resampled particle overwrites its target copy.
 
         :param mode: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw) or ``"none"``
@@ -205,7 +208,7 @@ class ActionParticles(nn.Module):
         if mode == "none":
             return th.zeros((), dtype=th.long, device=self.means.device)
         if mode == "random":
-            candidates = th.empty_like(self.means).uniform_(-1.0, 1.0)
+            candidates = th.empty_like(self.means).uniform_(-self.init_range, self.init_range)
             new_means, resampled = sequential_resample(self.means, candidates, d_min)
         elif mode == "dpp":
             resampled = crowded_mask(self.means, d_min)
@@ -213,7 +216,7 @@ class ActionParticles(nn.Module):
             n_dropped = int(resampled.sum())
             if n_dropped > 0:
                 candidates = th.empty(DPP_CANDIDATES_PER_PARTICLE * n_dropped, self.action_dim, device=self.means.device)
-                candidates.uniform_(-1.0, 1.0)
+                candidates.uniform_(-self.init_range, self.init_range)
                 picked = dpp_select(self.means[~resampled], candidates, n_dropped)
                 new_means[resampled] = candidates[picked]
         else:

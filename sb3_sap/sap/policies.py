@@ -66,6 +66,8 @@ class ActionParticlePolicy(BasePolicy):
     :param refine_steps: steps of gradient ascent on Q from the chosen particle's mean when acting
         (``refinement.refine_actions``; 0: none, the paper's policy)
     :param refine_step_size: length of the first refinement step, in the scaled action space
+    :param particle_init_range: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the scaled action
+        space (1: the whole box, the paper's)
     """
 
     critic: ParticleCritic
@@ -92,6 +94,7 @@ class ActionParticlePolicy(BasePolicy):
         particle_learning_rate: float = 1.9e-3,
         refine_steps: int = 0,
         refine_step_size: float = 0.1,
+        particle_init_range: float = 1.0,
     ) -> None:
         super().__init__(
             observation_space,
@@ -113,6 +116,7 @@ class ActionParticlePolicy(BasePolicy):
         self.particle_learning_rate = particle_learning_rate
         self.refine_steps = refine_steps
         self.refine_step_size = refine_step_size
+        self.particle_init_range = particle_init_range
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # PyTorch's single-kernel Adam: the same update, in a fraction of the per-step overhead.
             self.optimizer_kwargs = {"fused": True}
@@ -130,7 +134,9 @@ class ActionParticlePolicy(BasePolicy):
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
 
-        self.particles = ActionParticles(self.n_particles, get_action_dim(self.action_space), self.sigma_max)
+        self.particles = ActionParticles(
+            self.n_particles, get_action_dim(self.action_space), self.sigma_max, self.particle_init_range
+        )
         self.particles.optimizer = self.optimizer_class(
             self.particles.parameters(),
             lr=self.particle_learning_rate,
@@ -221,7 +227,7 @@ MlpPolicy = ActionParticlePolicy
 
 # The policy's arguments that SAP also takes as its own (where SAC and TQC users, and rl-zoo3 files, may put them
 # in policy_kwargs instead), and their defaults: the signature above is their one home.
-POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size")
+POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size", "particle_init_range")
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }

@@ -88,8 +88,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
     :param n_particles: number of particles N, the paper's N_A (``None``: the policy's default, 8; paper Table I:
-        128). This, ``sigma_max``, ``n_critics``, ``refine_steps`` and ``refine_step_size`` build the policy, so
-        ``policy_kwargs`` may carry them instead; given in both places with different values, they raise
+        128). This, ``sigma_max``, ``n_critics``, ``refine_steps``, ``refine_step_size`` and ``particle_init_range``
+        build the policy, so ``policy_kwargs`` may carry them instead; given in both places with different values,
+        they raise
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, a float > 0 (fixed),
         or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of the particle softmax
         tracks ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead
@@ -123,6 +124,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         0 (the paper's policy); also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
     :param refine_step_size: the first refinement step's length in the scaled action space (``None``: the policy's
         default, 0.1); also accepted in ``policy_kwargs``
+    :param particle_init_range: beyond the paper: the means start, and are re-drawn by the resampling, uniform in
+        ``[-r, r]^D`` of the scaled action space (``None``: the policy's default, 1.0, the whole box as in the paper);
+        ``d_min="auto"`` scales with it. Also accepted in ``policy_kwargs``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
         ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
@@ -157,6 +161,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     n_critics: int
     refine_steps: int
     refine_step_size: float
+    particle_init_range: float
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
@@ -193,6 +198,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         n_critics: int | None = None,
         refine_steps: int | None = None,
         refine_step_size: float | None = None,
+        particle_init_range: float | None = None,
         target_update_interval: int = 1,
         target_precision: str = "auto",
         target_subset: int | None = None,
@@ -214,6 +220,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
                 n_critics=n_critics,
                 refine_steps=refine_steps,
                 refine_step_size=refine_step_size,
+                particle_init_range=particle_init_range,
             ),
             # SAP's own: policy_kwargs may only repeat them.
             ent_coef=parse_ent_coef(ent_coef)[0],
@@ -287,7 +294,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.initial_ent_coef, self.learn_ent_coef = parse_ent_coef(self.ent_coef)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
         action_dim = get_action_dim(self.action_space)
-        self.d_min_ = auto_d_min(self.n_particles, action_dim) if self.d_min == "auto" else float(self.d_min)
+        # "auto" is the distance for means uniform in the whole box, scaled to the range they are drawn from.
+        auto = auto_d_min(self.n_particles, action_dim) * self.particle_init_range
+        self.d_min_ = auto if self.d_min == "auto" else float(self.d_min)
         # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
         # train() follows the schedule from there.
         self.policy_kwargs = {
@@ -320,6 +329,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             n_critics=self.n_critics,
             refine_steps=self.refine_steps,
             refine_step_size=self.refine_step_size,
+            particle_init_range=self.particle_init_range,
             target_precision=self.target_precision,
             target_subset=self.target_subset,
             compile_target=self.compile_target,
