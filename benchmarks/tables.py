@@ -168,13 +168,16 @@ def suite(
     :param budgets: the tasks and each one's training steps
     :param sac_records: the folder of SAC's and the random policy's runs
     :param reps: bootstrap samples of the IQM's interval
-    :param runs_of: tasks whose SAP runs come from another folder, by task: where a candidate's settings resolve to
-        those of runs already made (the spec says why)
+    :param runs_of: tasks whose SAP runs also come from another folder, by task: where a candidate's settings resolve
+        to those of runs already made (the spec says why); a seed that ``records`` has is taken from there
     """
     groups = sap_beside(records, sac_records)
     borrowed = {folder: load_runs(RESULTS / folder) for folder in set((runs_of or {}).values())}
     for env_id, folder in (runs_of or {}).items():
-        groups[("sap", env_id)] = borrowed[folder].get(("sap", env_id), [])
+        own = groups.get(("sap", env_id), [])
+        seeds = {run.record["seed"] for run in own}
+        extra = [run for run in borrowed[folder].get(("sap", env_id), []) if run.record["seed"] not in seeds]
+        groups[("sap", env_id)] = sorted(own + extra, key=lambda run: run.record["seed"])
     lines = [
         f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
         "|---|---|---|---|---|---|---|---|---|",

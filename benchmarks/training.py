@@ -128,7 +128,6 @@ def experiment_manager_class() -> type:
                     callback._on_step = self._timed(callback._on_step)  # type: ignore[method-assign]
 
         def _timed(self, on_step: Any) -> Any:
-            # Evaluation time is kept apart, so that steps/s is the training's alone.
             def timed_on_step() -> bool:
                 start = time.perf_counter()
                 result = on_step()
