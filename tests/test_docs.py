@@ -89,14 +89,14 @@ def test_the_readme_is_short_and_has_no_relative_links():
 
 
 def test_the_readme_states_only_measured_returns():
-    """Every decimal figure of the README's Results paragraph is in the report it summarises."""
+    """Every decimal figure of the README's Results paragraph is in the results files it summarises."""
     text = README.read_text()
     results = text.split("## Results", 1)[1].split("\n## ", 1)[0]
-    report = (RESULTS / "benchmark.md").read_text()
+    reports = "".join((RESULTS / name).read_text() for name in ("benchmark.md", "suite.md"))
     figures = re.findall(r"-?\d+\.\d+", results)
     assert figures, "the README's Results section states no figure"
-    missing = [figure for figure in figures if figure not in report]
-    assert not missing, f"README figures that benchmarks/results/benchmark.md does not hold: {missing}"
+    missing = [figure for figure in figures if figure not in reports]
+    assert not missing, f"README figures that benchmarks/results/benchmark.md and suite.md do not hold: {missing}"
 
 
 def test_the_sap_page_lists_every_logged_key():
