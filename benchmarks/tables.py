@@ -255,7 +255,10 @@ def diagnosis(records: str, against: str = "the authors' HalfCheetah settings") 
     rows = []
     for config in sorted(path for path in (RESULTS / records).iterdir() if path.is_dir()):
         rows += [(run.final, config.name, env_id, run) for (_, env_id), runs in load_runs(config).items() for run in runs]
-    describe_changes = changes if against.startswith("the authors") else overrides
+    kinds = {"the authors' HalfCheetah settings": changes, "sap.yml's entry": overrides}
+    if against not in kinds:
+        raise ValueError(f"against must be one of {list(kinds)}, got {against!r}")
+    describe_changes = kinds[against]
     for final, name, env_id, run in sorted(rows, key=lambda row: (row[2], row[0])):
         values = last_values(run)
         q, entropy, on_bound, rms = (values[key] for key in DIAGNOSTICS)
