@@ -1,8 +1,9 @@
 """Export a trained SAP policy for an embedded controller: ONNX and TorchScript graphs with the particles baked in.
 
 The exported graph maps a batch of observations to deterministic actions in the environment's own bounds,
-``low + (argmax_i Q(s, mu_i) + 1) / 2 * (high - low)``: what ``model.predict(obs, deterministic=True)``
-returns, without SB3, gymnasium or this package at run time.
+``low + (a + 1) / 2 * (high - low)`` with ``a = argmax_i Q(s, mu_i)``, refined per state when the policy refines
+(``refine_steps``): what ``model.predict(obs, deterministic=True)`` returns, without SB3, gymnasium or this package
+at run time.
 """
 
 import copy
@@ -14,13 +15,16 @@ from stable_baselines3.common.preprocessing import preprocess_obs
 from torch import nn
 
 from sb3_sap.sap.policies import ActionParticlePolicy
+from sb3_sap.sap.refinement import refine_actions
 from sb3_sap.sap.sap import SAP
 
 
 class DeterministicParticleActor(nn.Module):
     """
     A frozen, self-contained copy of SAP's deterministic policy. The action part of the first layer is
-    a constant once the particle means are fixed, so it is computed here once, per critic, and stored.
+    a constant once the particle means are fixed, so it is computed here once, per critic, and stored. With
+    ``refine_steps``, the graph also climbs Q from the chosen mean, with the critic's hand-made gradient
+    (``ParticleCritic.mean_q_and_gradient``), so it needs a ReLU critic.
 
     :param policy: the policy to freeze (``model.policy``)
     """
@@ -29,13 +33,15 @@ class DeterministicParticleActor(nn.Module):
         super().__init__()
         if not isinstance(policy.observation_space, spaces.Box):
             raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
-        if policy.refine_steps > 0:
-            # The graph would silently act differently from predict(): refinement needs grad_a Q at run time.
-            raise ValueError(
-                f"export bakes in argmax_i Q(s, mu_i), but this policy refines it (refine_steps={policy.refine_steps}), "
-                "which needs the gradient of Q at run time; set model.policy.refine_steps = 0 to export the paper's policy"
-            )
         critic = copy.deepcopy(policy.critic).cpu().eval()
+        if policy.refine_steps > 0 and not critic.relu_heads:
+            # Refinement needs grad_a Q in the graph: autograd, which other activations use, does not export.
+            raise ValueError(
+                f"export of a refining policy (refine_steps={policy.refine_steps}) needs a ReLU critic "
+                "(activation_fn=nn.ReLU); set model.policy.refine_steps = 0 to export the policy without refinement"
+            )
+        self.critic = critic
+        self.refine_steps, self.refine_step_size = policy.refine_steps, policy.refine_step_size
         action_space = policy.action_space
         assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"
         self.observation_space = policy.observation_space
@@ -56,6 +62,8 @@ class DeterministicParticleActor(nn.Module):
         self.action_shape = tuple(action_space.shape)
         self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32).flatten())
         self.register_buffer("high", th.as_tensor(action_space.high, dtype=th.float32).flatten())
+        # Frozen: a traced graph does not keep no_grad blocks, so its output would otherwise require a gradient.
+        self.requires_grad_(False)
 
     def forward(self, observation: th.Tensor) -> th.Tensor:
         """
@@ -69,6 +77,9 @@ class DeterministicParticleActor(nn.Module):
             q_values = q_values + head(hidden).squeeze(-1)
         # The mean over critics, as the policy acts; dividing does not move the argmax.
         actions = self.means[q_values.argmax(dim=1)]
+        if self.refine_steps > 0:
+            q_and_gradient = self.critic.mean_q_and_gradient(features)
+            actions = refine_actions(q_and_gradient, actions, self.refine_steps, self.refine_step_size)
         return (self.low + 0.5 * (actions + 1.0) * (self.high - self.low)).reshape((-1, *self.action_shape))
 
 

@@ -15,11 +15,13 @@ from sb3_sap.export import export_onnx, export_torchscript
 ort = pytest.importorskip("onnxruntime")
 
 
-@pytest.fixture(scope="module", params=[1, 2], ids=["one-critic", "two-critics"])
+@pytest.fixture(scope="module", params=[(1, 0), (2, 5)], ids=["one-critic-unrefined", "two-critics-refined"])
 def model(request) -> SAP:
     # Asymmetric bounds, so that the rescaling to the env's action space is checked too.
     env = IdentityEnvBox(low=-0.5, high=3.0, ep_length=20)
-    sap = SAP("MlpPolicy", env, n_particles=12, n_critics=request.param, learning_starts=20, seed=request.param)
+    n_critics, refine_steps = request.param
+    kwargs = dict(n_particles=12, n_critics=n_critics, refine_steps=refine_steps, learning_starts=20, seed=n_critics)
+    sap = SAP("MlpPolicy", env, **kwargs)
     sap.learn(120)
     return sap
 

@@ -142,11 +142,22 @@ def test_a_refining_model_saves_and_loads(tmp_path):
     )
 
 
-def test_export_refuses_a_refining_policy():
+def test_export_refines_as_predict_does_and_refuses_a_critic_it_cannot_differentiate():
     from sb3_sap.export import DeterministicParticleActor
 
     model = small_model(refine_steps=2)
-    with pytest.raises(ValueError, match="refine_steps=2"):
-        DeterministicParticleActor(model.policy)
+    model.learn(64)
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(8)]))
+    with th.no_grad():
+        exported = DeterministicParticleActor(model.policy)(observations).numpy()
+    np.testing.assert_allclose(exported, model.predict(observations.numpy(), deterministic=True)[0], atol=1e-6)
+    # Refinement moved the actions off the particles, so the graph without it would act otherwise.
     model.policy.refine_steps = 0
-    DeterministicParticleActor(model.policy)
+    with th.no_grad():
+        unrefined = DeterministicParticleActor(model.policy)(observations).numpy()
+    assert not np.allclose(exported, unrefined)
+    tanh = small_model(refine_steps=2, policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh))
+    with pytest.raises(ValueError, match="refine_steps=2"):
+        DeterministicParticleActor(tanh.policy)
+    tanh.policy.refine_steps = 0
+    DeterministicParticleActor(tanh.policy)

@@ -129,33 +129,44 @@ class ParticleCritic(BaseModel):
         """
         if not self.relu_heads:
             return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
-        # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
+        n_critics = self.n_critics
         linears = [[cast(nn.Linear, module) for module in list(cast(nn.Sequential, head))[1::2]] for head in self.heads]
-        state_part = th.stack([state_layer(features).detach() for state_layer in self.state_layers])
-        # Transposed once here, so that each evaluation is one batched product per layer.
-        action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers]).detach()
-        action_weight_t = action_weight.mT
-        layers = [
-            (th.stack([head[i].weight for head in linears]).detach(), th.stack([head[i].bias for head in linears]).detach())
-            for i in range(len(linears[0]))
-        ]
-        layers_t = [(weight.mT, bias.unsqueeze(1)) for weight, bias in layers]
-        last_weight = layers[-1][0]
+        with th.no_grad():
+            # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
+            state_part = th.stack([state_layer(features) for state_layer in self.state_layers])
+            action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers])
+            hidden_layers = [
+                (th.stack([head[i].weight for head in linears]), th.stack([head[i].bias for head in linears]).unsqueeze(1))
+                for i in range(len(linears[0]) - 1)
+            ]
+            # The mean over the critics is folded into the last layer: Q = sum_c (w_c / C) h_c + mean_c b_c.
+            last_weight = th.stack([head[-1].weight for head in linears]).div_(n_critics)
+            last_bias = th.stack([head[-1].bias for head in linears]).mean()
+        action_weight_t, flat_action_weight = action_weight.mT, action_weight.view(-1, action_weight.shape[-1])
+        flat_last_weight = last_weight.view(-1)
 
         @th.no_grad()
         def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
-            # Forward, keeping each ReLU's mask for the backward pass.
-            hidden, masks = th.baddbmm(state_part, actions.expand(self.n_critics, -1, -1), action_weight_t), []
-            for weight_t, bias in layers_t:
-                masks.append(hidden > 0)
-                hidden = th.baddbmm(bias, hidden.relu_(), weight_t)
-            # Backward from dQ/dQ = 1: through each Linear (its weight) and each ReLU (its mask).
-            gradient = last_weight * masks[-1]
-            for (weight, _), mask in zip(reversed(layers[:-1]), reversed(masks[:-1]), strict=True):
-                gradient = th.bmm(gradient, weight).mul_(mask)
-            return hidden.squeeze(-1).mean(dim=0), th.bmm(gradient, action_weight).mean(dim=0)
+            n_states = actions.shape[0]
+            hidden = th.baddbmm(state_part, actions.expand(n_critics, -1, -1), action_weight_t).relu_()
+            activations = [hidden]
+            for weight, bias in hidden_layers:
+                hidden = th.baddbmm(bias, hidden, weight.mT).relu_()
+                activations.append(hidden)
+            # With the critics' units side by side in each row, one product sums over units and critics at once.
+            q_values = th.addmv(last_bias, hidden.transpose(0, 1).reshape(n_states, -1), flat_last_weight)
+            # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
+            gradient = relu_backward(last_weight.expand_as(hidden), hidden)
+            for (weight, _), activation in zip(reversed(hidden_layers), reversed(activations[:-1]), strict=True):
+                gradient = relu_backward(th.bmm(gradient, weight), activation)
+            return q_values, th.mm(gradient.transpose(0, 1).reshape(n_states, -1), flat_action_weight)
 
         return q_and_gradient
+
+
+def relu_backward(gradient: th.Tensor, output: th.Tensor) -> th.Tensor:
+    """:return: the gradient through a ReLU, from the gradient at its output and the output: kept where the unit is on"""
+    return th.ops.aten.threshold_backward(gradient, output, 0)
 
 
 def per_state(action_part: th.Tensor) -> th.Tensor:
