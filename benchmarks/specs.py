@@ -137,7 +137,14 @@ TABLES = [
         "suite/refine-5-d_min-auto-init-0.5",
         runs_of={"Ant-v4": "suite/screen/refine-5-init-range-0.5"},
     ),
-    suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000}),
+    suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
+    # The held-out seeds 30 and 40 of the candidate, on the tasks its values were chosen on.
+    suite(
+        "held-out",
+        "suite/held-out",
+        {"Ant-v4": 50_000, "Reacher-v4": 20_000},
+        sac_records=["suite/held-out", "reacher/held-out"],
+    ),
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
     Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).

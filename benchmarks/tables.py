@@ -67,13 +67,13 @@ def measured(record: str) -> list[str]:
     return [*data["before"], *table, *data["after"]]
 
 
-def sap_beside(records: str, others: str) -> dict[tuple[str, str], list[Run]]:
-    """:return: SAP's runs from ``records`` and every other algorithm's (SAC, random) from ``others``"""
-    found = load_runs(RESULTS / others)
-    sap = found if records == others else load_runs(RESULTS / records)
-    return {key: runs for key, runs in found.items() if key[0] != "sap"} | {
-        key: runs for key, runs in sap.items() if key[0] == "sap"
-    }
+def sap_beside(records: str, others: str | list[str]) -> dict[tuple[str, str], list[Run]]:
+    """:return: SAP's runs from ``records`` and every other algorithm's (SAC, random) from ``others`` (one or more folders)"""
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for folder in [others] if isinstance(others, str) else others:
+        for key, runs in load_runs(RESULTS / folder).items():
+            groups.setdefault(key, []).extend(runs if key[0] != "sap" else [])
+    return groups | {key: runs for key, runs in load_runs(RESULTS / records).items() if key[0] == "sap"}
 
 
 def entry_kind(env_id: str) -> str:
@@ -154,7 +154,7 @@ def paired_runs(groups: dict[tuple[str, str], list[Run]], env_id: str, budget: i
 def suite(
     records: str,
     budgets: dict[str, int],
-    sac_records: str = "records",
+    sac_records: str | list[str] = "records",
     reps: int = 10_000,
     runs_of: dict[str, str] | None = None,
 ) -> list[str]:
@@ -166,7 +166,7 @@ def suite(
 
     :param records: the folder of SAP's runs
     :param budgets: the tasks and each one's training steps
-    :param sac_records: the folder of SAC's and the random policy's runs
+    :param sac_records: the folder, or folders, of SAC's and the random policy's runs
     :param reps: bootstrap samples of the IQM's interval
     :param runs_of: tasks whose SAP runs also come from another folder, by task: where a candidate's settings resolve
         to those of runs already made (the spec says why); a seed that ``records`` has is taken from there

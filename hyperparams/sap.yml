@@ -27,6 +27,8 @@ default: &short_budget
   particle_update_interval: 50      # tuned on HalfCheetah-v4
   n_critics: 2                      # tuned on HalfCheetah-v4
   resampling: 'random'              # authors (HalfCheetah, Ant)
+  refine_steps: 0                   # paper: the particle policy as published
+  particle_init_range: 1.0          # paper: the whole box
   policy_kwargs: "dict(net_arch=[256, 256])"  # SAC's; chosen over the paper's 400-300-300 for speed
 
 # Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps).
@@ -47,6 +49,8 @@ Pendulum-v1:
   sigma_max: 0.1                    # authors
   n_critics: 1                      # paper
   resampling: 'random'              # authors
+  refine_steps: 0                   # paper: the particle policy as published
+  particle_init_range: 1.0          # paper: the whole box
   policy_kwargs: "dict(net_arch=[64, 64])"
 
 # HalfCheetah: tuned for short budgets by rl-zoo3's optimizer (30k steps, values rounded):

@@ -26,6 +26,8 @@ default: &paper
   particle_update_interval: 100     # paper and authors
   n_critics: 1                      # paper and authors
   resampling: 'random'              # authors
+  refine_steps: 0                   # paper and authors: acting picks a particle, no refinement
+  particle_init_range: 1.0          # paper and authors: the means start in the whole box
   policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper; authors' 3-layer Q
 
 HalfCheetah-v4:

@@ -24,10 +24,11 @@ NET_ARCH = {
 def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
     Optuna sampler for SAP: the entropy coefficient, the particle set (``n_particles``, ``d_min``,
-    ``sigma_max``, ``particle_update_interval``), both learning rates, ``batch_size``, ``tau``, ``gamma``,
-    the Q network size and the number of critics. The ranges bracket SAP's defaults (alpha aside: the sampler tunes
-    a fixed alpha, and the defaults learn it) and the paper's and the authors' values (the authors' batch of 100
-    aside: batches are powers of two).
+    ``sigma_max``, ``particle_update_interval``, ``particle_init_range``), the refinement (``refine_steps``), both
+    learning rates, ``batch_size``, ``tau``, ``gamma``, the Q network size and the number of critics. The ranges
+    bracket SAP's defaults (alpha and d_min aside: the sampler tunes a fixed alpha and a fixed d_min, and the
+    defaults follow rules, whose values on a 6-D task lie in the ranges) and the paper's and the authors' values
+    (the authors' batch of 100 aside: batches are powers of two).
 
     :param trial: the optuna trial
     :param n_actions: action dimension (unused, part of rl-zoo3's sampler signature)
@@ -51,6 +52,10 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
         "d_min": trial.suggest_float("d_min", 0.0, 1.0),
         "sigma_max": trial.suggest_float("sigma_max", 0.01, 0.5, log=True),
         "particle_update_interval": trial.suggest_categorical("particle_update_interval", [1, 5, 10, 50, 100, 200]),
+        # 1: the whole box, as in the paper.
+        "particle_init_range": trial.suggest_float("particle_init_range", 0.1, 1.0),
+        # 0: the paper's policy, which acts on the particles alone.
+        "refine_steps": trial.suggest_categorical("refine_steps", [0, 1, 2, 5, 10]),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
         # 2: SAC's and TD3's pair, whose minimum the soft target takes.
         "n_critics": trial.suggest_categorical("n_critics", [1, 2]),

@@ -26,8 +26,9 @@ from sb3_sap.sap.policies import soft_value, softmax_entropy
 def make_model(**kwargs) -> SAP:
     env = IdentityEnvBox(low=-2.0, high=2.0, ep_length=20)
     defaults = dict(n_particles=7, learning_starts=0, batch_size=5, policy_kwargs=dict(net_arch=[16, 8]), seed=3)
-    # The formulas are checked on the exact path; test_fast_paths.py checks the others against it.
-    defaults["target_precision"] = "float32"
+    # The paper's policy (test_refinement.py checks refinement on top of it), on the exact path (test_fast_paths.py
+    # checks the others against it).
+    defaults |= dict(refine_steps=0, particle_init_range=1.0, target_precision="float32")
     defaults.update(kwargs)
     return SAP("MlpPolicy", env, **defaults)
 
@@ -464,7 +465,8 @@ def test_auto_d_min_is_the_default_on_six_dimensions_and_follows_n_and_d():
 def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path):
     model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, learning_starts=20, batch_size=16,
                 particle_update_interval=5, policy_kwargs=dict(net_arch=[16]))  # fmt: skip
-    assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1))
+    # It scales with particle_init_range.
+    assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1) * model.particle_init_range)
     model.learn(60)
     assert model.logger.name_to_value["train/particle_close_pairs"] == model.particles.diagnostics(model.d_min_)["close_pairs"]
     model.save(tmp_path / "sap.zip")

@@ -161,3 +161,20 @@ def test_export_refines_as_predict_does_and_refuses_a_critic_it_cannot_different
         DeterministicParticleActor(tanh.policy)
     tanh.policy.refine_steps = 0
     DeterministicParticleActor(tanh.policy)
+
+
+def test_acting_switches_between_inference_mode_and_autograd():
+    # A ReLU critic, or no refinement, acts in inference mode; refining a Tanh critic needs autograd. The
+    # evaluator's buffers follow the mode, so turning refinement on and off between calls works either way.
+    model = small_model(refine_steps=0, policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh))
+    observation = model.observation_space.sample()
+    for refine_steps in (0, 2, 0):
+        model.policy.refine_steps = refine_steps
+        for deterministic in (True, False):
+            model.predict(observation, deterministic=deterministic)
+    # What _predict returns is an ordinary tensor: a caller may feed it to a computation that autograd tracks.
+    relu = small_model(refine_steps=2)
+    observations = th.as_tensor(np.stack([observation] * 3))
+    actions = relu.policy._predict(observations, deterministic=True)
+    assert not actions.is_inference()
+    relu.critic.q_actions(observations, actions).sum().backward()

@@ -443,10 +443,10 @@ def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(wa
 
 
 def test_a_uniform_warm_up_acts_uniformly_in_the_box_and_then_the_policy_acts() -> None:
-    # Means at +-0.5 and tiny stds: the particles' warm-up would never leave [-0.6, 0.6].
+    # Means at +-0.5 and tiny stds, no refinement: the particles' actions would never leave [-0.6, 0.6].
     model = SAP(
         "MlpPolicy", "Pendulum-v1", n_particles=2, learning_starts=300, warmup_actions="uniform", sigma_max=0.01,
-        policy_kwargs=dict(net_arch=[8]), seed=0,
+        refine_steps=0, policy_kwargs=dict(net_arch=[8]), seed=0,
     )  # fmt: skip
     with th.no_grad():
         model.particles.means.copy_(th.tensor([[-0.5], [0.5]]))
@@ -503,7 +503,8 @@ def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, 
 
 def test_predict_with_asymmetric_bounds():
     env = LastStepEnv()
-    model = SAP("MlpPolicy", env, n_particles=5, n_critics=2, policy_kwargs=dict(net_arch=[16]), seed=0)
+    # The paper's policy, which acts on the means themselves (test_refinement.py refines on top of it).
+    model = SAP("MlpPolicy", env, n_particles=5, n_critics=2, refine_steps=0, policy_kwargs=dict(net_arch=[16]), seed=0)
     means = th.tensor([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.5, -0.25], [0.0, 0.0]])
     with th.no_grad():
         model.particles.means.copy_(means)

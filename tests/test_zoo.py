@@ -14,6 +14,7 @@ import yaml
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.hyperparams import HYPERPARAMS_PATH, PAPER_HYPERPARAMS_PATH, load_hyperparams
 from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
+from sb3_sap.sap.particles import auto_d_min
 from sb3_sap.zoo import NET_ARCH, sample_sap_params
 
 pytest.importorskip("rl_zoo3")
@@ -132,6 +133,9 @@ def test_sampler_ranges_hold_the_defaults(configuration):
         # defaults found stands for it.
         assert defaults["ent_coef"] == "auto"
         defaults["ent_coef"] = 0.073
+        if defaults["d_min"] == "auto":
+            # A rule too: its value for the defaults on the sampler's 6-D task.
+            defaults["d_min"] = auto_d_min(defaults["n_particles"], 6) * defaults["particle_init_range"]
     # Each sampled name and the default it should cover, in the sampler's own terms.
     expected = {
         "d_min": defaults["d_min"],
@@ -144,6 +148,8 @@ def test_sampler_ranges_hold_the_defaults(configuration):
         "n_particles_pow": math.log2(defaults["n_particles"]),
         "particle_update_interval": defaults["particle_update_interval"],
         "n_critics": defaults["n_critics"],
+        "refine_steps": defaults["refine_steps"],
+        "particle_init_range": defaults["particle_init_range"],
     }
     if configuration == "defaults":
         # Batches are powers of two, so the authors' 100 is not among them.
@@ -161,7 +167,7 @@ def test_sampler_ranges_hold_the_defaults(configuration):
     distribution = trial.distributions["d_min"]
     for path in (HYPERPARAMS_PATH, PAPER_HYPERPARAMS_PATH):
         for entry in yaml.safe_load(path.read_text()).values():
-            if "d_min" in entry:
+            if "d_min" in entry and entry["d_min"] != "auto":
                 assert distribution.low <= entry["d_min"] <= distribution.high, (path.name, entry["d_min"])
 
 

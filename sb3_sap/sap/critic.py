@@ -1,5 +1,6 @@
 """The Q network of SAP, with a first layer split into a state part and an action part."""
 
+import functools
 from typing import cast
 
 import torch as th
@@ -105,7 +106,7 @@ class ParticleCritic(BaseModel):
             ]
         )
 
-    @property
+    @functools.cached_property
     def relu_heads(self) -> bool:
         """Whether every head is ReLU, Linear, ReLU, ..., Linear(-> 1), with biases: the network that the bfloat16
         evaluation and the hand-made gradient compute (``activation_fn=nn.ReLU``, SAP's default)."""

@@ -129,7 +129,12 @@ class ParticleQEvaluator:
 
     def _workspace(self, name: str, shape: tuple[int, ...], dtype: th.dtype, device: th.device) -> th.Tensor:
         buffer = self._workspaces.get(name)
-        if buffer is None or buffer.shape != shape or buffer.dtype != dtype or buffer.device != device:
+        # A buffer made in inference mode (acting) cannot be written outside it: a change of mode makes a new one.
+        if (
+            buffer is None
+            or buffer.is_inference() != th.is_inference_mode_enabled()
+            or (buffer.shape, buffer.dtype, buffer.device) != (shape, dtype, device)
+        ):
             buffer = self._workspaces[name] = th.empty(shape, dtype=dtype, device=device)
         return buffer
 

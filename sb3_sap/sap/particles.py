@@ -15,7 +15,7 @@ DPP_CANDIDATES_PER_PARTICLE = 10
 # A projected mean lies on the surface up to rounding: this much below the bound still counts as on it.
 ON_BOUND_TOLERANCE = 1e-5
 # d_min="auto" keeps this expected number of other means within d_min of a mean, for N means drawn uniformly in
-# [-1, 1]^D: the number that d_min = 0.95 gives for N = 8 in 6 dimensions, SAP's default on a 6-D task.
+# [-1, 1]^D: the number that d_min = 0.95 gives for N = 8 in 6 dimensions, the value tuned on HalfCheetah-v4.
 AUTO_D_MIN_NEIGHBOURS = 7 * math.pi**3 / 6 * 0.95**6 / 2**6
 
 

@@ -64,10 +64,10 @@ class ActionParticlePolicy(BasePolicy):
     :param ent_coef: the entropy coefficient alpha of the softmax
     :param particle_learning_rate: (initial) learning rate of the particle means and stds
     :param refine_steps: steps of gradient ascent on Q from the chosen particle's mean when acting
-        (``refinement.refine_actions``; 0: none, the paper's policy)
+        (``refinement.refine_actions``; 0: none, the paper's policy and the authors')
     :param refine_step_size: length of the first refinement step, in the scaled action space
     :param particle_init_range: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the scaled action
-        space (1: the whole box, the paper's)
+        space (1: the whole box, the paper's and the authors')
     """
 
     critic: ParticleCritic
@@ -201,6 +201,16 @@ class ActionParticlePolicy(BasePolicy):
         ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action
         keeps its particle's noise around the refined mean.
         """
+        # Acting needs no gradient: inference mode also skips autograd's bookkeeping (version counters, view
+        # tracking), which costs more than the small products of acting. Refining on a critic that is not ReLU
+        # differentiates it by autograd, which inference mode forbids.
+        inference = self.refine_steps == 0 or self.critic.relu_heads
+        with th.inference_mode() if inference else th.no_grad():
+            actions = self._act(observation, deterministic)
+        # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
+        return actions.clone() if inference else actions
+
+    def _act(self, observation: PyTorchObs, deterministic: bool) -> th.Tensor:
         features = self.critic.extract_features(observation, self.critic.features_extractor)
         if deterministic:
             index = self.q_evaluator(features, self.particles.means).mean(dim=0).argmax(dim=1)
