@@ -124,21 +124,22 @@ TABLES = [
     reacher("reacher/refine-5", "reacher-refine-5-held-out", sac_records="reacher/held-out"),
     against_sac("per_state.md", "halfcheetah/refine-5", [CHEETAH], section="halfcheetah-refine-5"),
     against_sac("per_state.md", "hopper/refine-5", ["Hopper-v4"], section="hopper-refine-5", decimals=1),
-    # The suite: SAP's defaults as they are, and the candidate default, against SAC, normalised by the random policy.
+    # The suite against SAC, normalised by the random policy: the defaults before refinement (the main records), the
+    # candidates, and the defaults they led to (suite/refine-5-d_min-auto-init-0.5).
     suite("defaults", "records"),
     suite("refine-5", "suite/refine-5"),
     # d_min "auto" is 0.95 exactly for N = 8 in 6 dimensions, so on the 6-D tasks the refine-5 runs are this candidate's.
     suite(
         "refine-5-d_min-auto", "suite/refine-5-d_min-auto", runs_of=dict.fromkeys([CHEETAH, "Walker2d-v4"], "suite/refine-5")
     ),
-    # The candidate with the means started in half the box; its Ant-v4 seed 0 is the screen's run.
+    # The defaults: the candidate with the means started in half the box; its Ant-v4 seed 0 is the screen's run.
     suite(
         "refine-5-d_min-auto-init-0.5",
         "suite/refine-5-d_min-auto-init-0.5",
         runs_of={"Ant-v4": "suite/screen/refine-5-init-range-0.5"},
     ),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
-    # The held-out seeds 30 and 40 of the candidate, on the tasks its values were chosen on.
+    # The held-out seeds 30 and 40 of the defaults, on the tasks their values were chosen on.
     suite(
         "held-out",
         "suite/held-out",
@@ -151,6 +152,8 @@ TABLES = [
     suite("fixed", "suite/refine-5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
+    # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
+    measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),
     measured("throughput.md", "profile", "profile"),
     measured("export.md", "export", "export"),

@@ -22,13 +22,14 @@ default: &short_budget
   gamma: 0.9995                     # tuned on HalfCheetah-v4
   n_particles: 8                    # tuned on HalfCheetah-v4
   ent_coef: 'auto'                  # as SAC's; chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
-  d_min: 0.95                       # tuned on HalfCheetah-v4
+  d_min: 'auto'                     # follows N, the dimension and particle_init_range (0.475 on HalfCheetah-v4)
   sigma_max: 0.058                  # tuned on HalfCheetah-v4
   particle_update_interval: 50      # tuned on HalfCheetah-v4
   n_critics: 2                      # tuned on HalfCheetah-v4
   resampling: 'random'              # authors (HalfCheetah, Ant)
-  refine_steps: 0                   # paper: the particle policy as published
-  particle_init_range: 1.0          # paper: the whole box
+  refine_steps: 5                   # beyond the paper, chosen on the 7-task suite: acting refines the particle
+  refine_step_size: 0.1             # with refine_steps
+  particle_init_range: 0.5          # beyond the paper, chosen on the 7-task suite (Ant-v4's control cost)
   policy_kwargs: "dict(net_arch=[256, 256])"  # SAC's; chosen over the paper's 400-300-300 for speed
 
 # Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps).

@@ -121,7 +121,7 @@ class ParticleCritic(BaseModel):
         """
         Q averaged over the critics, and its gradient in the action, for these states: what
         ``refinement.refine_actions`` climbs. The state part of the first layer is computed here, once. A ReLU
-        critic is differentiated by hand (a backward pass through the head's masks), with no autograd graph;
+        critic is differentiated by hand (a backward pass through each ReLU's output), with no autograd graph;
         the few rows of acting make autograd's bookkeeping cost more than the products themselves. Another
         activation goes through autograd.
 

@@ -92,9 +92,9 @@ class ActionParticlePolicy(BasePolicy):
         sigma_max: float = 0.058,
         ent_coef: float = 1.0,
         particle_learning_rate: float = 1.9e-3,
-        refine_steps: int = 0,
+        refine_steps: int = 5,
         refine_step_size: float = 0.1,
-        particle_init_range: float = 1.0,
+        particle_init_range: float = 0.5,
     ) -> None:
         super().__init__(
             observation_space,

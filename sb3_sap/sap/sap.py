@@ -98,9 +98,10 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``ent_coef.TARGET_ENTROPY_FRACTION * log(N)``
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9; default 0.95), or
-        ``"auto"``: the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
-        dimensions, smaller for more particles or fewer dimensions); ``d_min_`` holds the value in use.
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
+        (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
+        dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
+        holds the value in use.
         The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
         0.3 is ``d_min = sqrt(0.3) = 0.548``
     :param sigma_max: upper bound of every particle std in the scaled action space (``None``: the policy's
@@ -121,12 +122,13 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         while the particle update and acting use their mean
     :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
         particle's mean make the action per-state (``refinement.refine_actions``). ``None``: the policy's default,
-        0 (the paper's policy); also accepted in ``policy_kwargs``. The soft target and the particle step are unchanged
+        5; 0 is the paper's policy. Also accepted in ``policy_kwargs``. The soft target and the particle step are
+        unchanged
     :param refine_step_size: the first refinement step's length in the scaled action space (``None``: the policy's
         default, 0.1); also accepted in ``policy_kwargs``
     :param particle_init_range: beyond the paper: the means start, and are re-drawn by the resampling, uniform in
-        ``[-r, r]^D`` of the scaled action space (``None``: the policy's default, 1.0, the whole box as in the paper);
-        ``d_min="auto"`` scales with it. Also accepted in ``policy_kwargs``
+        ``[-r, r]^D`` of the scaled action space (``None``: the policy's default, 0.5; the paper's is 1.0, the whole
+        box); ``d_min="auto"`` scales with it. Also accepted in ``policy_kwargs``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
         ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
@@ -189,7 +191,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         n_particles: int | None = None,
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
-        d_min: float | str = 0.95,
+        d_min: float | str = "auto",
         sigma_max: float | None = None,
         particle_update_interval: int = 50,
         particle_update: str = "weighted",
