@@ -217,7 +217,9 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         counts = [variant_spec(env_id, variant)[0] for variant in PARTICLE_COUNTS]
         # Not the authors' settings: at a short budget those barely learn (benchmarks/results/diagnosis.md), and a
         # user's run starts from the entry.
-        entry = entry_values(env_id)
+        runs = groups.get(("sap", env_id), [])
+        # The entry as the runs had it (their record's config), which a later change of sap.yml does not rewrite.
+        entry = entry_values(env_id) | (runs[0].record.get("config", {}) if runs else {})
         draw = partial(curves_figure, groups, ablation, env_id, title="Ablation")
         add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
         # The entry's own N beside the paper's three counts shows the trend from the default, once there is one.
@@ -226,8 +228,9 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         draw = partial(curves_figure, groups, shown_counts, env_id, title="Number of particles", labels=entry_label)
         add(f"Fig. 3a/b: number of particles, {env_id}", f"fig3ab_{env_id}", draw, f"SAP with N = 16, 64, 128 on {env_id}")
         lines += [
-            f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry "
-            f"(N = {entry.get('n_particles')}, d_min {entry.get('d_min')}, resampling {entry.get('resampling')!r}), "
+            f"The variants of Figs. 2 and 3a/b change only the settings they name in sap.yml's {env_id} entry as the "
+            f"runs had it (N = {entry.get('n_particles')}, d_min {entry.get('d_min')}, "
+            f"resampling {entry.get('resampling')!r}), "
             'so "sap" is the entry itself and every particle count keeps the entry\'s d_min.',
             "",
         ]
