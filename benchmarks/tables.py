@@ -72,7 +72,8 @@ def sap_beside(records: str, others: str | list[str]) -> dict[tuple[str, str], l
     groups: dict[tuple[str, str], list[Run]] = {}
     for folder in [others] if isinstance(others, str) else others:
         for key, runs in load_runs(RESULTS / folder).items():
-            groups.setdefault(key, []).extend(runs if key[0] != "sap" else [])
+            if key[0] != "sap":
+                groups.setdefault(key, []).extend(runs)
     return groups | {key: runs for key, runs in load_runs(RESULTS / records).items() if key[0] == "sap"}
 
 
