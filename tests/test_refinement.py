@@ -6,6 +6,8 @@ import torch as th
 from torch import nn
 
 from sb3_sap import SAP
+from sb3_sap.sap import policies
+from sb3_sap.sap.cpu_refinement import CriticArrays, NumpyMeanQ, refine_actions_numpy
 from sb3_sap.sap.refinement import autograd_q_and_gradient, refine_actions
 
 
@@ -82,6 +84,50 @@ def test_the_hand_made_gradient_is_autograds(env_id, net_arch, n_critics, activa
         # Some units are off for some rows: the masks matter.
         first = critic.state_layers[0](features) + critic.action_layers[0](actions)
         assert 0 < (first > 0).double().mean() < 1
+
+
+@pytest.mark.parametrize("net_arch, n_critics", [([32], 1), ([32, 16], 2), ([8, 8, 8], 3)])
+def test_the_numpy_refinement_is_the_torch_one(net_arch, n_critics):
+    policy_kwargs = dict(net_arch=net_arch, n_critics=n_critics)
+    model = SAP("MlpPolicy", "Reacher-v4", learning_starts=0, policy_kwargs=policy_kwargs, seed=0)
+    critic, arrays = model.policy.critic, CriticArrays(model.policy.critic)
+    rng = np.random.default_rng(0)
+    for _ in range(2):
+        # The views share the weights' memory: after more training (every weight and bias moved), they still agree.
+        model.learn(100)
+        for _ in range(8):
+            observation = th.as_tensor(model.observation_space.sample()[None])
+            features = critic.extract_features(observation, critic.features_extractor)
+            action = th.as_tensor(rng.uniform(-1, 1, size=(1, 2)), dtype=th.float32)
+            assert arrays.applies(action)
+            q, gradient = NumpyMeanQ(arrays.views(), features)(action.numpy())
+            q_reference, gradient_reference = critic.mean_q_and_gradient(features)(action)
+            np.testing.assert_allclose(q, q_reference.numpy(), rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(gradient, gradient_reference.numpy(), rtol=1e-4, atol=1e-6)
+            refined = refine_actions_numpy(arrays.views(), features, action, 6, 0.3)
+            th.testing.assert_close(refined, refine_actions(critic.mean_q_and_gradient(features), action, 6, 0.3))
+            assert not th.equal(refined, action)
+    # Batches, other dtypes and other activations take the torch path.
+    assert not arrays.applies(th.zeros(2, 2)) and not arrays.applies(th.zeros(1, 2, dtype=th.float64))
+    tanh = SAP("MlpPolicy", "Reacher-v4", policy_kwargs=dict(net_arch=[8], activation_fn=nn.Tanh))
+    assert not CriticArrays(tanh.policy.critic).applies(th.zeros(1, 2))
+
+
+def test_one_state_is_refined_in_numpy(monkeypatch):
+    model = small_model(refine_steps=5, refine_step_size=0.2)
+    model.learn(64)
+    calls = []
+    monkeypatch.setattr(policies, "refine_actions_numpy", lambda *args: calls.append(args) or refine_actions_numpy(*args))
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(3)]))
+    for row in range(3):
+        with th.no_grad():
+            features = model.critic.extract_features(observations[row : row + 1], model.critic.features_extractor)
+            index = model.policy.particle_q_values(features, model.particles.means).argmax(dim=1)
+            expected = refine_actions(acting_q(model.policy, features), model.particles.means[index], 5, 0.2)
+        th.testing.assert_close(model.policy._predict(observations[row : row + 1], deterministic=True), expected)
+    assert len(calls) == 3
+    model.policy._predict(observations, deterministic=True)
+    assert len(calls) == 3
 
 
 def small_model(**kwargs) -> SAP:

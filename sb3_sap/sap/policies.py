@@ -16,6 +16,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_sap.sap.cpu_refinement import CriticArrays, refine_actions_numpy
 from sb3_sap.sap.critic import ParticleCritic
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles
@@ -147,6 +148,8 @@ class ActionParticlePolicy(BasePolicy):
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
         # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
         self.q_evaluator = ParticleQEvaluator(self.critic)
+        # Refinement of the few rows of acting on a CPU runs on numpy views of the critic (cpu_refinement).
+        self.critic_arrays = CriticArrays(self.critic)
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
@@ -223,7 +226,13 @@ class ActionParticlePolicy(BasePolicy):
         if self.refine_steps == 0:
             return actions
         means = self.particles.means[index]
-        refined = refine_actions(self.critic.mean_q_and_gradient(features), means, self.refine_steps, self.refine_step_size)
+        if self.critic_arrays.applies(means):
+            # One state on a CPU (one environment): the same hill-climb in numpy, at a fraction of torch's fixed costs.
+            weights = self.critic_arrays.views()
+            refined = refine_actions_numpy(weights, features, means, self.refine_steps, self.refine_step_size)
+        else:
+            q_and_gradient = self.critic.mean_q_and_gradient(features)
+            refined = refine_actions(q_and_gradient, means, self.refine_steps, self.refine_step_size)
         return (refined + actions - means).clamp(-1.0, 1.0)
 
     def set_training_mode(self, mode: bool) -> None:
