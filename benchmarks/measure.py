@@ -5,7 +5,7 @@ idle machine: a second busy core changes a rate by up to 4x.
 
 - ``speed``: steps/s of SAC, TD3, DDPG and SAP (its defaults, the paper's configuration and the speed options),
   and predict() latency, on HalfCheetah-v4.
-- ``profile``: where one step of the paper's configuration (N = 128) goes, phase by phase.
+- ``profile``: where one step goes, phase by phase, at the defaults and with the paper's configuration.
 - ``cost-rates``: steps/s of every kind of run of the paper's protocol, which ``cost.md`` prices.
 - ``export``: size and one-observation latency of SAP's exported policy next to SAC's exported actor.
 - ``startup``: what the rl-zoo3 start-up hook costs a Python process that never uses rl-zoo3.
@@ -170,15 +170,14 @@ def column_label(model: SAP) -> str:
 
 
 def profile(args: argparse.Namespace, folder: Path) -> None:
-    """Where one step of the paper's configuration goes: each phase of ``train()`` and of acting, timed on its own."""
-    options = ({"target_precision": "float32"}, {"target_precision": "bfloat16"})
-    options += ({"target_precision": "bfloat16", "compile_target": True},)
+    """Where one step goes, at the defaults and with the paper's configuration: each phase, timed on its own."""
+    configurations = {"defaults": {}, f"paper's N={PAPER_HYPERPARAMS['n_particles']}": dict(PAPER_HYPERPARAMS)}
     columns, headers = [], []
-    for i, option in enumerate(options):
-        model = build("sap", {**PAPER_HYPERPARAMS, **option}, 200, folder / str(i))
+    for i, (name, hyperparams) in enumerate(configurations.items()):
+        model = build("sap", hyperparams, 200, folder / str(i))
         assert isinstance(model, SAP)
         model.learn(400)
-        headers.append(column_label(model))
+        headers.append(f"{name}: {column_label(model)}")
         data, obs = model.replay_buffer.sample(model.batch_size), model.observation_space.sample()
 
         def critic_step(model: SAP = model, data: Any = data) -> None:
@@ -189,26 +188,34 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
             loss.backward()
             model.critic.optimizer.step()
 
+        def act_unrefined(model: SAP = model, obs: Any = obs) -> None:
+            refine_steps, model.policy.refine_steps = model.policy.refine_steps, 0
+            model.predict(obs)
+            model.policy.refine_steps = refine_steps
+
         start = time.perf_counter()
         model.learn(300, reset_num_timesteps=False)
         column = {"whole env step (learn(300) / 300)": (time.perf_counter() - start) / 300 * 1e3}
-        phases = {
+        phases: dict[str, Callable[[], Any] | None] = {
             "soft target (B x N Q_target)": lambda m=model, d=data: m.soft_target(
                 d.rewards, d.dones, d.next_observations, m.gamma
             ),
             "critic update, target included": critic_step,
-            "acting: predict(1 obs)": lambda m=model, o=obs: m.predict(o),
-            f"particle step (every {model.particle_update_interval} steps)": lambda m=model, d=data: m._update_particles(
-                d.observations
+            "alpha step (ent_coef='auto'), its evaluation included": (
+                (lambda m=model, d=data: m._ent_coef_step(d.observations)) if model.ent_coef_optimizer else None
             ),
+            "acting: predict(1 obs)": lambda m=model, o=obs: m.predict(o),
+            "acting without refinement": act_unrefined if model.refine_steps else None,
+            "particle step (every c steps)": lambda m=model, d=data: m._update_particles(d.observations),
         }
-        columns.append(column | {name: median_ms(phase, 50) for name, phase in phases.items()})
-    interval = model.particle_update_interval
+        column |= {name: median_ms(phase, 50) if phase else None for name, phase in phases.items()}
+        columns.append({name: "-" if ms is None else f"{ms:.2f}" for name, ms in column.items()})
+        columns[-1]["c (particle_update_interval)"] = str(model.particle_update_interval)
     setting = (
-        f"Median over 50 calls of each phase, after warm-up; the particle step runs once every {interval} gradient steps,"
-        f"\nso its share per environment step is 1/{interval} of its time."
+        "Median over 50 calls of each phase, after warm-up. Per environment step, the particle step costs 1/c of its "
+        "time;\nacting includes the refinement (``refine_steps``) where the configuration refines."
     )
-    rows = [[name, *(f"{column[name]:.2f}" for column in columns)] for name in columns[0]]
+    rows = [[name, *(column[name] for column in columns)] for name in columns[0]]
     write_measurement(args.out / "throughput.profile.json", provenance(setting), ["phase (ms)", *headers], rows, [])
 
 

@@ -156,6 +156,8 @@ TABLES = [
     measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),
     measured("throughput.md", "profile", "profile"),
+    # The paper's configuration phase by phase on a CPU with AMX, from a script since replaced by `measure profile`.
+    measured("throughput.md", "profile-amx", "profile"),
     measured("export.md", "export", "export"),
     measured("startup.md", "startup", "startup"),
     measured("ent_coef_auto.md", "ent-coef-fraction"),
