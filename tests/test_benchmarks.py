@@ -446,20 +446,25 @@ def test_a_run_without_an_evaluation_is_not_finished(tmp_path):
         run.parser().parse_args(["--eval-freq", "0"])
 
 
-def test_throughput_labels_come_from_the_runs(monkeypatch, tmp_path):
+def test_the_profile_labels_come_from_the_runs(monkeypatch, tmp_path):
     import argparse
 
-    # A small SAP on Pendulum-v1 with its own particle interval, on a CPU where "auto" is float32.
+    # On Pendulum-v1: its entry (alpha fixed, no refinement, c = 10) and, as "the paper's", a small variant of it that
+    # learns alpha, refines and has its own particle interval, on a CPU where "auto" is float32.
     small = {"n_particles": 8, "batch_size": 16, "particle_update_interval": 7, "policy_kwargs": {"net_arch": [16]}}
+    small |= {"ent_coef": "auto", "refine_steps": 2}
     monkeypatch.setattr(measure, "PAPER_HYPERPARAMS", small)
     monkeypatch.setattr(measure, "CHEETAH", "Pendulum-v1")
     monkeypatch.setattr(measure, "resolve_precision", lambda precision, device: ("float32", "no AMX"))
     measure.profile(argparse.Namespace(out=tmp_path), tmp_path)
     text = "\n".join(tables.measured(str(tmp_path / "throughput.profile.json")))
-    header = next(line for line in text.splitlines() if line.startswith("| phase (ms) |"))
-    float32, bf16, _ = (cell.strip() for cell in header.strip("|").split("|")[1:])
-    assert "auto" in float32 and "auto" not in bf16 and "default" not in bf16, f"auto picks float32 here:\n{text}"
-    assert "every 7 gradient steps" in text and "every 100" not in text, text
+    table = [[cell.strip() for cell in line.strip("|").split("|")] for line in text.splitlines() if line.startswith("| ")]
+    header, rows = table[0], {row[0]: row[1:] for row in table[2:]}
+    assert header[1].startswith("defaults: ") and header[2].startswith("paper's N=8: "), text
+    assert rows["c (particle_update_interval)"] == ["10", "7"], text
+    # A phase that a configuration does not have is a dash, not a time.
+    for phase in ("alpha step (ent_coef='auto'), its evaluation included", "acting without refinement"):
+        assert rows[phase][0] == "-" and float(rows[phase][1]) > 0, text
 
 
 @pytest.mark.slow
