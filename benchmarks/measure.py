@@ -247,31 +247,35 @@ class SACDeterministicActor(nn.Module):
 
 
 def export(args: argparse.Namespace, folder: Path) -> None:
-    """SAP's exported policy (the paper's configuration) next to SAC's exported actor, weights as initialised."""
+    """SAP's exported policies (its defaults and the paper's configuration) next to SAC's exported actor, weights as
+    initialised."""
     import onnxruntime as ort
 
     from sb3_sap.export import export_onnx, export_torchscript
 
-    sap, sac = build("sap", PAPER_HYPERPARAMS, 0, folder / "sap"), build("sac", {}, 0, folder / "sac")
+    saps = {"defaults": build("sap", {}, 0, folder / "sap"), "paper": build("sap", PAPER_HYPERPARAMS, 0, folder / "paper")}
+    sac = build("sac", {}, 0, folder / "sac")
     actor_arch = sac.policy.net_arch["pi"] if isinstance(sac.policy.net_arch, dict) else sac.policy.net_arch
-    obs = sap.observation_space.sample()[None].astype(np.float32)
+    obs = sac.observation_space.sample()[None].astype(np.float32)
     actor = SACDeterministicActor(sac).eval()
     th.onnx.export(
         actor, (th.as_tensor(obs),), str(folder / "sac.onnx"), input_names=["observation"], dynamo=True, external_data=False
     )
     th.jit.trace(actor, (th.as_tensor(obs),)).save(str(folder / "sac.pt"))
-    graphs = {
-        f"SAP (N = {sap.n_particles}, Q {'-'.join(map(str, sap.policy.net_arch))})": (
-            export_onnx(sap, folder / "sap.onnx"),
-            export_torchscript(sap, folder / "sap.pt"),
+    graphs = {}
+    for label, sap in saps.items():
+        assert isinstance(sap, SAP)
+        critic = "-".join(map(str, sap.policy.net_arch))
+        graphs[f"SAP {label} (N = {sap.n_particles}, Q {critic}, refine_steps {sap.refine_steps})"] = (
+            export_onnx(sap, folder / f"{label}.onnx"),
+            export_torchscript(sap, folder / f"{label}.pt"),
             sum(p.numel() for p in sap.critic.parameters()) + 2 * sap.particles.means.numel(),
-        ),
-        f"SAC actor ({'-'.join(map(str, actor_arch))})": (
-            folder / "sac.onnx",
-            folder / "sac.pt",
-            sum(p.numel() for p in sac.policy.actor.parameters()),
-        ),
-    }
+        )
+    graphs[f"SAC actor ({'-'.join(map(str, actor_arch))})"] = (
+        folder / "sac.onnx",
+        folder / "sac.pt",
+        sum(p.numel() for p in sac.policy.actor.parameters()),
+    )
     rows = []
     for name, (onnx_path, script_path, n_params) in graphs.items():
         options = ort.SessionOptions()
@@ -293,8 +297,8 @@ def export(args: argparse.Namespace, folder: Path) -> None:
     ]
     after = [
         "",
-        "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i)), so it is larger than",
-        "SAC's actor; the parameter count of SAP includes the particle means and stds it was trained with.",
+        "SAP's graph holds its whole critic (the deterministic policy is argmax_i Q(s, mu_i), then refine_steps of gradient",
+        "ascent on Q), so it is larger than SAC's actor; the parameter count of SAP includes the particle means and stds.",
     ]
     setting = "One observation, 1 thread; median of 2,000 calls after 100 warm-up calls."
     write_measurement(args.out / "export.export.json", provenance(setting), columns, rows, after)
