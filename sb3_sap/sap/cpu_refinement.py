@@ -42,10 +42,11 @@ class CriticArrays:
         self.critic = critic
         self._parameters = list(critic.parameters())
         self._storage: list[int] = []
+        self._in_numpy = False
 
     def __getstate__(self) -> dict:
         # Views are not state: a copy makes its own at its first use.
-        return {"critic": self.critic, "_parameters": self._parameters, "_storage": []}
+        return {"critic": self.critic, "_parameters": self._parameters, "_storage": [], "_in_numpy": False}
 
     def applies(self, actions: th.Tensor) -> bool:
         """
@@ -58,16 +59,29 @@ class CriticArrays:
             and actions.device.type == "cpu"
             and actions.dtype == th.float32
             and self.critic.relu_heads
-            and all(
-                parameter.dtype == th.float32 and parameter.device.type == "cpu" and parameter.numel() <= MAX_WEIGHT_SIZE
-                for parameter in self._parameters
-            )
+            and self._refresh()
         )
 
     def views(self) -> "CriticArrays":
-        """:return: this, with views of the critic's current parameters"""
+        """:return: this, with views of the critic's current parameters (where :meth:`applies`)"""
+        assert self._refresh(), "the critic's weights are not float32 arrays that numpy multiplies in one thread"
+        return self
+
+    def _refresh(self) -> bool:
+        """
+        Make the views again where a parameter's storage changed (dtype, device and size change only with it).
+
+        :return: whether every parameter is a float32 CPU tensor small enough for numpy's calling thread
+        """
         storage = [parameter.data_ptr() for parameter in self._parameters]
-        if storage != self._storage:
+        if storage == self._storage:
+            return self._in_numpy
+        self._storage = storage
+        self._in_numpy = all(
+            parameter.dtype == th.float32 and parameter.device.type == "cpu" and parameter.numel() <= MAX_WEIGHT_SIZE
+            for parameter in self._parameters
+        )
+        if self._in_numpy:
             critic = self.critic
             linears = [[m for m in cast(nn.Sequential, head) if isinstance(m, nn.Linear)] for head in critic.heads]
             state_layers = [cast(nn.Linear, layer) for layer in critic.state_layers]
@@ -77,8 +91,7 @@ class CriticArrays:
             self.hidden = [[(array(head[i].weight), array(head[i].bias)) for head in linears] for i in range(depth)]
             # Views (a row, a 1-vector): an element taken here would be a copy, stale after the next step.
             self.last = [(array(head[-1].weight)[0], array(head[-1].bias)) for head in linears]
-            self._storage = storage
-        return self
+        return self._in_numpy
 
 
 class NumpyMeanQ:

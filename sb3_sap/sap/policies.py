@@ -148,7 +148,7 @@ class ActionParticlePolicy(BasePolicy):
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
         # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
         self.q_evaluator = ParticleQEvaluator(self.critic)
-        # Refinement of the few rows of acting on a CPU runs on numpy views of the critic (cpu_refinement).
+        # One state's refinement on a CPU runs on numpy views of the critic's weights (cpu_refinement).
         self.critic_arrays = CriticArrays(self.critic)
 
     def make_critic(self) -> ParticleCritic:
