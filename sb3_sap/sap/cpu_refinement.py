@@ -158,7 +158,7 @@ def refine_actions_numpy(
     ``refine_actions(critic.mean_q_and_gradient(features), actions, n_steps, step_size)`` in numpy, where
     ``CriticArrays.applies``. The last candidate's gradient is not computed: no step follows it.
 
-    :param weights: the critic whose mean Q is climbed (``CriticArrays(critic).views()``)
+    :param weights: the critic whose mean Q is climbed, its views current (``applies`` or ``views`` refreshes them)
     :param features: extracted features, shape ``(B, F)``
     :param actions: the starting actions, shape ``(B, D)``
     :param n_steps: number of steps (0: the actions come back unchanged)

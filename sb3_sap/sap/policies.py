@@ -228,8 +228,8 @@ class ActionParticlePolicy(BasePolicy):
         means = self.particles.means[index]
         if self.critic_arrays.applies(means):
             # One state on a CPU (one environment): the same hill-climb in numpy, at a fraction of torch's fixed costs.
-            weights = self.critic_arrays.views()
-            refined = refine_actions_numpy(weights, features, means, self.refine_steps, self.refine_step_size)
+            # applies() has just refreshed the views.
+            refined = refine_actions_numpy(self.critic_arrays, features, means, self.refine_steps, self.refine_step_size)
         else:
             q_and_gradient = self.critic.mean_q_and_gradient(features)
             refined = refine_actions(q_and_gradient, means, self.refine_steps, self.refine_step_size)
