@@ -40,6 +40,7 @@ from benchmarks.protocol import CHEETAH
 from benchmarks.tables import run_kinds
 from benchmarks.training import RunSpec, zoo_manager
 from sb3_sap import PAPER_HYPERPARAMS, SAP
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, spread_states
 from sb3_sap.sap.precision import resolve_precision
 
 MEASUREMENTS = RESULTS / "measurements"
@@ -188,6 +189,14 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
             loss.backward()
             model.critic.optimizer.step()
 
+        def alpha_step(model: SAP, observations: Any) -> None:
+            # With ent_coef_entropy="target" the entropy comes with the soft target: only the step is left.
+            if model.ent_coef_entropy == "acting":
+                entropy = model.policy_entropy(spread_states(observations, ENTROPY_STATES))
+            else:
+                entropy = th.ones(())
+            model._ent_coef_step(entropy, [])
+
         def act_unrefined(model: SAP = model, obs: Any = obs) -> None:
             refine_steps, model.policy.refine_steps = model.policy.refine_steps, 0
             model.predict(obs)
@@ -202,7 +211,7 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
             ),
             "critic update, target included": critic_step,
             "alpha step (ent_coef='auto'), its evaluation included": (
-                (lambda m=model, d=data: m._ent_coef_step(d.observations)) if model.ent_coef_optimizer else None
+                (lambda m=model, d=data: alpha_step(m, d.observations)) if model.ent_coef_optimizer else None
             ),
             "acting: predict(1 obs)": lambda m=model, o=obs: m.predict(o),
             "acting without refinement": act_unrefined if model.refine_steps else None,

@@ -11,6 +11,8 @@ from sb3_sap.sap.precision import TARGET_PRECISIONS
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
 WARMUP_ACTIONS = ("particles", "uniform")
+# Which softmax's entropy ent_coef="auto" drives towards target_entropy (see SAP's ent_coef_entropy).
+ENT_COEF_ENTROPIES = ("acting", "target")
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -73,6 +75,7 @@ def check_hyperparameters(
     warmup_actions: str,
     n_particles: int,
     target_entropy: float | str,
+    ent_coef_entropy: str,
     d_min: float | str,
     sigma_max: float,
     particle_update_interval: int,
@@ -110,22 +113,37 @@ def check_hyperparameters(
         raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
     for name, mode, modes in (
         ("warmup_actions", warmup_actions, WARMUP_ACTIONS),
+        ("ent_coef_entropy", ent_coef_entropy, ENT_COEF_ENTROPIES),
         ("particle_update", particle_update, PARTICLE_UPDATE_MODES),
         ("resampling", resampling, RESAMPLING_MODES),
         ("target_precision", target_precision, TARGET_PRECISIONS),
     ):
         if mode not in modes:
             raise ValueError(f"{name} must be one of {modes}, got {mode!r}")
+    if not isinstance(compile_target, bool):
+        raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
+    if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
+        raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
+    _check_combinations(particle_update, resampling, ent_coef_entropy, target_subset, n_particles)
+
+
+def _check_combinations(
+    particle_update: str, resampling: str, ent_coef_entropy: str, target_subset: int | None, n_particles: int
+) -> None:
+    """Raise a ValueError that names both settings for each pair of valid values that contradict each other."""
     if particle_update == "none" and resampling != "none":
         # "none" is the authors' Fixed ablation: no particle step, no re-draw and no target-particle update.
         raise ValueError(
             f"particle_update='none' (fixed particles) cannot be combined with resampling={resampling!r}: "
             "fixed particles are never re-drawn, so pass resampling='none' too"
         )
-    if not isinstance(compile_target, bool):
-        raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
-    if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
-        raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
+    if ent_coef_entropy == "target" and target_subset is not None and target_subset < n_particles:
+        # The subset's softmax spans K particles: its entropy cannot pass log K, which may lie below the target.
+        raise ValueError(
+            f"ent_coef_entropy='target' cannot be combined with target_subset={target_subset}: the soft target's "
+            f"softmax then spans {target_subset} of the {n_particles} particles, so alpha would track the entropy of "
+            "a policy that never acts. Pass ent_coef_entropy='acting' with target_subset"
+        )
 
 
 def check_action_space(action_space: spaces.Space | None) -> None:

@@ -55,6 +55,7 @@ class LearnedEntCoefMixin:
     device: th.device
     n_particles: int
     target_entropy: float | str
+    ent_coef_entropy: str
     target_precision_: str | None
     initial_ent_coef: float
     learn_ent_coef: bool
@@ -78,24 +79,27 @@ class LearnedEntCoefMixin:
         self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
         self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
         self._ent_coef_bound_warned = False
-        # The entropy that alpha tracks is the acting policy's, on the online critic: evaluated as fast as the target.
-        self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
+        if self.ent_coef_entropy == "acting":
+            # The acting policy's entropy, on the online critic: evaluated as fast as the target.
+            self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
 
-    def _ent_coef_step(self, observations: PyTorchObs) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+    def _ent_coef_step(self, entropy: th.Tensor, at_bound: list[th.Tensor]) -> th.Tensor:
         """
-        One step of SAC's temperature loss with the softmax's exact entropy, on ``ENTROPY_STATES`` of the batch: alpha
-        rises while the entropy is below its target, and falls while it is above.
+        One step of SAC's temperature loss, ``log alpha * (H - target_entropy)``, with the softmax's exact entropy H:
+        alpha rises while the entropy is below its target, and falls while it is above.
 
-        :param observations: the batch's observations
-        :return: the entropy, the loss, and whether the bounds stopped alpha (tensors: reading them would wait)
+        :param entropy: the mean entropy that alpha tracks (``ent_coef_entropy``), a scalar without gradient
+        :param at_bound: whether the bounds stopped alpha is appended to it (a tensor: reading it would wait)
+        :return: the loss
         """
         assert self.log_ent_coef is not None and self.ent_coef_optimizer is not None, "only ent_coef='auto' learns alpha"
-        entropy = self.policy_entropy(spread_states(observations, ENTROPY_STATES))
-        ent_coef_loss = (self.log_ent_coef * (entropy - self.target_entropy_value)).sum()
-        self.ent_coef_optimizer.zero_grad()
-        ent_coef_loss.backward()
+        # The loss is linear in log alpha: its gradient, H - target, is set without autograd.
+        gap = entropy - self.target_entropy_value
+        loss = (self.log_ent_coef.detach() * gap).sum()
+        self.log_ent_coef.grad = gap.reshape(self.log_ent_coef.shape)
         self.ent_coef_optimizer.step()
-        return entropy, ent_coef_loss.detach(), self._apply_log_ent_coef()
+        at_bound.append(self._apply_log_ent_coef())
+        return loss
 
     @th.no_grad()
     def _apply_log_ent_coef(self) -> th.Tensor:
@@ -135,8 +139,17 @@ class LearnedEntCoefMixin:
         q_values = self._entropy_evaluator(features, actions).mean(dim=0)
         return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
 
-    def _record_ent_coef(self, entropies: list[th.Tensor], losses: list[th.Tensor], at_bound: list[th.Tensor]) -> None:
-        """Log alpha, its loss, the acting entropy and how often the bounds held alpha; warn once when they did."""
+    def _record_ent_coef(
+        self, entropies: list[th.Tensor], losses: list[th.Tensor], at_bound: list[th.Tensor], tracked: list[th.Tensor]
+    ) -> None:
+        """
+        Log alpha, its loss, the acting entropy and how often the bounds held alpha; warn once when they did.
+
+        :param entropies: the acting policy's entropies that were measured (``ent_coef_entropy="acting"``)
+        :param losses: alpha's losses
+        :param at_bound: whether the bounds stopped alpha, at each of its steps
+        :param tracked: the entropies that alpha tracked
+        """
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
         if losses:
             self.logger.record("train/ent_coef_loss", th.stack(losses).mean().item())
@@ -149,7 +162,7 @@ class LearnedEntCoefMixin:
         self.logger.record("train/ent_coef_at_bound", fraction)
         if fraction > 0 and not self._ent_coef_bound_warned:
             self._ent_coef_bound_warned = True
-            entropy = th.stack(entropies).mean().item()
+            entropy = th.stack(tracked).mean().item()
             warnings.warn(
                 f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The "
                 f"policy's entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): "

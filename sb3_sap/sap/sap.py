@@ -27,7 +27,7 @@ from sb3_sap.sap.checks import (
     resolve_policy_settings,
 )
 from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.ent_coef import LearnedEntCoefMixin
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, LearnedEntCoefMixin, spread_states
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
@@ -98,6 +98,12 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
     :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
         It lies in ``[0, log N]``; ``"auto"`` is ``ent_coef.TARGET_ENTROPY_FRACTION * log(N)``
+    :param ent_coef_entropy: with ``ent_coef="auto"``, the softmax whose entropy alpha drives towards
+        ``target_entropy``: ``"acting"`` (default), the policy that acts (online critic and particles) on
+        ``ent_coef.ENTROPY_STATES`` of the batch's states, an evaluation of its own at every gradient step; or
+        ``"target"``, the soft target's softmax (target critic and particles, on the next states), which the target
+        computes anyway, so that learning alpha costs no evaluation. ``"target"`` cannot be combined with
+        ``target_subset``
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
         (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
@@ -191,6 +197,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         n_particles: int | None = None,
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
+        ent_coef_entropy: str = "acting",
         d_min: float | str = "auto",
         sigma_max: float | None = None,
         particle_update_interval: int = 50,
@@ -236,6 +243,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.warmup_actions = warmup_actions
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
+        self.ent_coef_entropy = ent_coef_entropy
         self.d_min = d_min
         self.particle_update_interval = particle_update_interval
         self.particle_update = particle_update
@@ -323,6 +331,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             warmup_actions=self.warmup_actions,
             n_particles=self.n_particles,
             target_entropy=self.target_entropy,
+            ent_coef_entropy=self.ent_coef_entropy,
             d_min=self.d_min,
             sigma_max=self.sigma_max,
             particle_update_interval=self.particle_update_interval,
@@ -361,24 +370,32 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             self._apply_log_ent_coef()
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
-        critic_losses, q_means, target_entropies, entropies, ent_coef_losses, at_bound = [], [], [], [], [], []
+        critic_losses: list[th.Tensor] = []
+        q_means: list[th.Tensor] = []
+        target_entropies: list[th.Tensor] = []
+        entropies: list[th.Tensor] = []
+        ent_coef_losses: list[th.Tensor] = []
+        at_bound: list[th.Tensor] = []
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            if self.ent_coef_optimizer is not None:
-                entropy, ent_coef_loss, stopped = self._ent_coef_step(replay_data.observations)
+            learn_ent_coef = self.ent_coef_optimizer is not None
+            if learn_ent_coef and self.ent_coef_entropy == "acting":
+                entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
                 entropies.append(entropy)
-                ent_coef_losses.append(ent_coef_loss)
-                at_bound.append(stopped)
+                ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
                 target_entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
+            if learn_ent_coef and self.ent_coef_entropy == "target":
+                # After the target, which used the alpha of this step: the next step's target uses the new one.
+                ent_coef_losses.append(self._ent_coef_step(target_entropies[-1], at_bound))
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -493,7 +510,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         at_bound: list[th.Tensor],
     ) -> None:
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self._record_ent_coef(entropies, ent_coef_losses, at_bound)
+        self._record_ent_coef(entropies, ent_coef_losses, at_bound, entropies if entropies else target_entropies)
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
