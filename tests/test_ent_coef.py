@@ -107,6 +107,8 @@ def test_auto_save_load(tmp_path):
         (dict(ent_coef="auto", target_entropy=10.0), "target_entropy"),
         (dict(ent_coef="auto", target_entropy=-0.1), "target_entropy"),
         (dict(target_entropy="high"), "target_entropy"),
+        (dict(ent_coef_entropy="online"), "ent_coef_entropy"),
+        (dict(ent_coef_entropy="target", target_subset=4), "ent_coef_entropy='target'.*target_subset=4"),
     ],
 )
 def test_bad_ent_coef(kwargs, match):
@@ -131,3 +133,69 @@ def test_the_entropy_slice_spans_the_batch():
     taken = spread_states({"observation": batch, "goal": batch + 1000}, ENTROPY_STATES)
     assert th.equal(taken["goal"] - 1000, taken["observation"]) and len(taken["goal"]) == ENTROPY_STATES
     assert th.equal(spread_states(batch[:10], ENTROPY_STATES), batch[:10])
+
+
+def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> float:
+    """The mean over states of ``-sum_i p_i log p_i``, ``p = softmax_i(q_i / alpha)``, one state at a time."""
+    entropies = []
+    for row in q_values.double().tolist():
+        top = max(row)
+        weights = [math.exp((q - top) / alpha) for q in row]
+        probs = [w / sum(weights) for w in weights]
+        entropies.append(-sum(p * math.log(p) for p in probs if p > 0))
+    return sum(entropies) / len(entropies)
+
+
+def adam_first_step(log_alpha: float, gradient: float, lr: float, eps: float = 1e-8) -> float:
+    """Adam's first step from zero moments: the bias corrections leave ``lr * g / (|g| + eps)``."""
+    return log_alpha - lr * gradient / (abs(gradient) + eps)
+
+
+@pytest.mark.parametrize("rule", ["acting", "target"])
+def test_alpha_steps_on_the_entropy_its_rule_names(monkeypatch, rule):
+    """One gradient step: alpha's gradient is H - target_entropy, H from the acting policy or the soft target."""
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", ent_coef_entropy=rule, seed=0, **SMALL)
+    model.learn(model.learning_starts + 10)
+    # A fresh optimizer, so that the step is Adam's first: its size is then the learning rate (train() sets it).
+    model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef])
+    seen: dict[str, th.Tensor] = {}
+    policy_entropy, soft_target = model.policy_entropy, model.soft_target
+
+    def acting(observations):
+        seen["acting"] = policy_entropy(observations)
+        return seen["acting"]
+
+    def target(*args, **kwargs):
+        targets, seen["target"] = soft_target(*args, **kwargs)
+        return targets, seen["target"]
+
+    monkeypatch.setattr(model, "policy_entropy", acting)
+    monkeypatch.setattr(model, "soft_target", target)
+    alpha = model.policy.ent_coef_tensor.item()
+    log_alpha = model.log_ent_coef.item()
+    model.train(1, batch_size=32)
+    if rule == "acting":
+        entropy = seen["acting"].item()
+    else:
+        # The rule adds no evaluation: the acting policy is not evaluated, and the entropy is the target softmax's.
+        assert "acting" not in seen and model._entropy_evaluator is None
+        entropy = softmax_entropy_by_hand(seen["target"], alpha)
+    gradient = entropy - model.target_entropy_value
+    assert model.log_ent_coef.grad.item() == pytest.approx(gradient, rel=1e-5, abs=1e-6)
+    lr = model.ent_coef_optimizer.param_groups[0]["lr"]
+    assert model.log_ent_coef.item() == pytest.approx(adam_first_step(log_alpha, gradient, lr), abs=1e-6)
+    assert model.logger.name_to_value["train/ent_coef_loss"] == pytest.approx(log_alpha * gradient, rel=1e-5, abs=1e-6)
+
+
+@pytest.mark.slow
+def test_alpha_settles_where_the_soft_targets_entropy_meets_its_target():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", ent_coef_entropy="target", target_entropy=1.0, seed=0, **SMALL)
+    model.learn(2500)
+    assert model.logger.name_to_value["train/target_softmax_entropy"] == pytest.approx(1.0, abs=0.35)
+
+
+def test_the_entropy_rule_is_saved(tmp_path):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef_entropy="target", seed=0, **SMALL)
+    model.save(tmp_path / "target.zip")
+    loaded = SAP.load(tmp_path / "target.zip")
+    assert loaded.ent_coef_entropy == "target" and loaded._entropy_evaluator is None
