@@ -133,6 +133,11 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
         f"SAP defaults (N=8, refine_steps 5, auto: {auto})": ("sap", {}),
         "SAP defaults, float32": ("sap", {"target_precision": "float32"}),
         "SAP defaults, alpha fixed at 0.073": ("sap", {"ent_coef": 0.073}),
+        f"SAP defaults, ent_coef_entropy target (auto: {auto})": ("sap", {"ent_coef_entropy": "target"}),
+        "SAP defaults, ent_coef_entropy target, float32": (
+            "sap",
+            {"ent_coef_entropy": "target", "target_precision": "float32"},
+        ),
         f"SAP defaults, refine_steps 0 (auto: {auto})": ("sap", {"refine_steps": 0}),
         "SAP defaults, refine_steps 0, float32": ("sap", {"refine_steps": 0, "target_precision": "float32"}),
         f"SAP paper N={n} (auto: {auto})": ("sap", paper),
