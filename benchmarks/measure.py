@@ -204,8 +204,10 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
 
         def act_unrefined(model: SAP = model, obs: Any = obs) -> None:
             refine_steps, model.policy.refine_steps = model.policy.refine_steps, 0
-            model.predict(obs)
-            model.policy.refine_steps = refine_steps
+            try:
+                model.predict(obs)
+            finally:
+                model.policy.refine_steps = refine_steps
 
         start = time.perf_counter()
         model.learn(300, reset_num_timesteps=False)
