@@ -160,10 +160,20 @@ def speed(args: argparse.Namespace, folder: Path) -> None:
             median_ms(lambda m=model, o=obs: m.predict(o, deterministic=True), 300),
             median_ms(lambda m=model, b=batch: m.predict(b, deterministic=True), 50),
         ]
+        # Each round's ratio to the SAC of the same round: a VM whose speed changes between rounds moves it less.
+        paired = statistics.median(rate / sac for rate, sac in zip(rates[name], rates["SAC"], strict=True))
         rows.append(
-            [name, *rate_cells(rates[name], statistics.median(rates["SAC"])), f"{latency[0]:.3f}", f"{latency[1]:.2f}"]
+            [
+                name,
+                *rate_cells(rates[name], statistics.median(rates["SAC"])),
+                f"{paired:.2f}x",
+                f"{latency[0]:.3f}",
+                f"{latency[1]:.2f}",
+            ]
         )
-    columns = ["model", "steps/s (median)", "min", "max", "/ SAC", "predict 1 obs (ms)", "predict 256 obs (ms)"]
+    columns = ["model", "steps/s (median)", "min", "max", "/ SAC", "/ SAC, per round", "predict 1 obs (ms)"]
+    columns.append("predict 256 obs (ms)")
+    setting += " '/ SAC' divides the medians; '/ SAC, per round' is the median of each round's ratio to that round's SAC."
     write_measurement(args.out / "throughput.speed.json", provenance(setting), columns, rows, [])
 
 
