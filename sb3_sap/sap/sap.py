@@ -377,13 +377,15 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ent_coef_losses: list[th.Tensor] = []
         at_bound: list[th.Tensor] = []
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
+        # Which entropy a learned alpha tracks: the acting policy's (evaluated here) or the soft target's softmax.
+        alpha_from_acting = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "acting"
+        alpha_from_target = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "target"
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            learn_ent_coef = self.ent_coef_optimizer is not None
-            if learn_ent_coef and self.ent_coef_entropy == "acting":
+            if alpha_from_acting:
                 entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
                 entropies.append(entropy)
                 ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
@@ -393,7 +395,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
                 target_entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
-            if learn_ent_coef and self.ent_coef_entropy == "target":
+            if alpha_from_target:
                 # After the target, which used the alpha of this step: the next step's target uses the new one.
                 ent_coef_losses.append(self._ent_coef_step(target_entropies[-1], at_bound))
 
