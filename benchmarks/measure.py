@@ -151,7 +151,13 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
 
 
 def speed(args: argparse.Namespace, folder: Path) -> None:
-    models, rates, setting = timed(args, folder, speed_variants())
+    """The speed table; with ``--only``, the rows whose names start with one of its prefixes, and SAC's."""
+    variants = {
+        name: kind
+        for name, kind in speed_variants().items()
+        if name == "SAC" or not args.only or any(name.startswith(prefix) for prefix in args.only)
+    }
+    models, rates, setting = timed(args, folder, variants)
     rows = []
     for name, model in models.items():
         obs = model.observation_space.sample()
@@ -174,7 +180,7 @@ def speed(args: argparse.Namespace, folder: Path) -> None:
     columns = ["model", "steps/s (median)", "min", "max", "/ SAC", "/ SAC, per round", "predict 1 obs (ms)"]
     columns.append("predict 256 obs (ms)")
     setting += " '/ SAC' divides the medians; '/ SAC, per round' is the median of each round's ratio to that round's SAC."
-    write_measurement(args.out / "throughput.speed.json", provenance(setting), columns, rows, [])
+    write_measurement(args.out / f"throughput.{args.name}.json", provenance(setting), columns, rows, [])
 
 
 def column_label(model: SAP) -> str:
@@ -382,7 +388,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=3.0, help="least training time of a model in a round")
     parser.add_argument("--learning-starts", type=int, default=1000)
-    parser.add_argument("--only", nargs="+", help="cost-rates: only these kinds of run (folder names, e.g. sac sap-n16)")
+    parser.add_argument(
+        "--only",
+        nargs="+",
+        help="cost-rates: only these kinds of run (folder names, e.g. sac sap-n16); speed: only the rows whose names "
+        "start with one of these (SAC's is always timed)",
+    )
+    parser.add_argument("--name", default="speed", help="speed: the record's section, throughput.<name>.json")
     parser.add_argument("--runs", type=int, default=60, help="startup: alternating runs")
     parser.add_argument("--out", type=Path, default=MEASUREMENTS, help="the folder of the measurement records")
     args = parser.parse_args(argv)

@@ -332,6 +332,16 @@ def test_cost_measures_off_policy_on_policy_and_variant_runs(tmp_path):
     assert "left out of the total: sap, ddpg, td3" in text
 
 
+@pytest.mark.slow
+def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
+    tiny = ["--rounds", "2", "--seconds", "0.01", "--learning-starts", "100"]
+    measure.main(["speed", "--only", "SAP defaults, float32", "--name", "speed-test", *tiny, "--out", str(tmp_path)])
+    text = "\n".join(tables.measured(str(tmp_path / "throughput.speed-test.json")))
+    rows = [line.split(" | ")[0].lstrip("| ") for line in text.splitlines() if line.startswith("| ") and "---" not in line]
+    assert rows[1:] == ["SAC", "SAP defaults, float32"]
+    assert "| 1.00x | 1.00x |" in next(line for line in text.splitlines() if line.startswith("| SAC |"))
+
+
 def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
     import argparse
 
