@@ -12,7 +12,7 @@ PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
 WARMUP_ACTIONS = ("particles", "uniform")
 # Which softmax's entropy ent_coef="auto" drives towards target_entropy (see SAP's ent_coef_entropy).
-ENT_COEF_ENTROPIES = ("acting", "target")
+ENT_COEF_ENTROPIES = ("acting", "target", "visited")
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:

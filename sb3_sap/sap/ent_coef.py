@@ -65,6 +65,7 @@ class LearnedEntCoefMixin:
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Optimizer | None = None
         self._entropy_evaluator: ParticleQEvaluator | None = None
+        self._visited_entropies: list[th.Tensor] | None = None
         if not self.learn_ent_coef:
             return
         max_entropy = math.log(self.n_particles)
@@ -82,6 +83,20 @@ class LearnedEntCoefMixin:
         if self.ent_coef_entropy == "acting":
             # The acting policy's entropy, on the online critic: evaluated as fast as the target.
             self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
+        elif self.ent_coef_entropy == "visited":
+            # Filled by the policy while it acts in the rollouts, emptied by train().
+            self._visited_entropies = []
+
+    def _take_visited_entropy(self) -> th.Tensor | None:
+        """
+        :return: the mean entropy of the softmaxes that the policy acted from since the last call, on the states it
+            visited (``ent_coef_entropy="visited"``), or None where it has not acted from its softmax since (warm-up)
+        """
+        if not self._visited_entropies:
+            return None
+        entropy = th.cat([entropies.reshape(-1) for entropies in self._visited_entropies]).mean()
+        self._visited_entropies.clear()
+        return entropy
 
     def _ent_coef_step(self, entropy: th.Tensor, at_bound: list[th.Tensor]) -> th.Tensor:
         """

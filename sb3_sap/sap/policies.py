@@ -150,6 +150,9 @@ class ActionParticlePolicy(BasePolicy):
         self.q_evaluator = ParticleQEvaluator(self.critic)
         # One state's refinement on a CPU runs on numpy views of the critic's weights (cpu_refinement).
         self.critic_arrays = CriticArrays(self.critic)
+        # A list while SAP collects its rollouts with ent_coef_entropy="visited": each stochastic action appends
+        # the entropies of the softmaxes it was drawn from, one per state. Not saved: train() empties it.
+        self.visited_entropies: list[th.Tensor] | None = None
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
@@ -222,6 +225,9 @@ class ActionParticlePolicy(BasePolicy):
             particle_sets, _ = self.particles.sample(n_sets=features.shape[0])
             probs = th.softmax(self.q_evaluator(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
+            if self.visited_entropies is not None:
+                # entr(p) = -p log p, and 0 where p is 0.
+                self.visited_entropies.append(th.special.entr(probs).sum(dim=-1))
             actions = particle_sets[th.arange(features.shape[0], device=index.device), index]
         if self.refine_steps == 0:
             return actions

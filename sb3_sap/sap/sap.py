@@ -103,7 +103,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ``ent_coef.ENTROPY_STATES`` of the batch's states, an evaluation of its own at every gradient step; or
         ``"target"``, the soft target's softmax (target critic and particles, on the next states), which the target
         computes anyway, so that learning alpha costs no evaluation. ``"target"`` cannot be combined with
-        ``target_subset``
+        ``target_subset``. Or ``"visited"``: the softmaxes the policy acted from in its rollouts since the last
+        ``train`` call, on the states it visited, which acting computes anyway; alpha does not move while no such
+        action was taken (the warm-up)
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
         (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
@@ -377,9 +379,13 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ent_coef_losses: list[th.Tensor] = []
         at_bound: list[th.Tensor] = []
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
-        # Which entropy a learned alpha tracks: the acting policy's (evaluated here) or the soft target's softmax.
+        # Which entropy a learned alpha tracks: the acting policy's (evaluated here, or recorded where it acted) or
+        # the soft target's softmax.
         alpha_from_acting = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "acting"
         alpha_from_target = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "target"
+        visited = self._take_visited_entropy() if self.ent_coef_optimizer is not None else None
+        if visited is not None:
+            entropies.append(visited)
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # For n-step replay, the discount is gamma**n (or less after an early termination).
@@ -389,6 +395,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
                 entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
                 entropies.append(entropy)
                 ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
+            elif visited is not None:
+                # Every gradient step of the call steps alpha, as with the other rules, on what the policy acted from.
+                ent_coef_losses.append(self._ent_coef_step(visited, at_bound))
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
@@ -538,8 +547,13 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     ) -> tuple[np.ndarray, np.ndarray]:
         warmup_steps = learning_starts if self.warmup_steps is None else self.warmup_steps
         if self.num_timesteps >= warmup_steps:
-            # The softmax policy acts from here on, also before learning_starts when the warm-up is shorter.
-            return super()._sample_action(0, action_noise, n_envs)
+            # The softmax policy acts from here on, also before learning_starts when the warm-up is shorter. With
+            # ent_coef_entropy="visited" it records its softmax's entropies here, and only here (not in predict()).
+            self.policy.visited_entropies = self._visited_entropies
+            try:
+                return super()._sample_action(0, action_noise, n_envs)
+            finally:
+                self.policy.visited_entropies = None
         if self.warmup_actions == "uniform":
             # SB3's warm-up: uniform actions (and the action noise, if any) until warmup_steps.
             return super()._sample_action(warmup_steps, action_noise, n_envs)
@@ -623,7 +637,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
         derived += ["_critic_params", "_critic_target_params"]
-        derived += ["_particle_diagnostics", "target_evaluator", "_entropy_evaluator"]
+        derived += ["_particle_diagnostics", "target_evaluator", "_entropy_evaluator", "_visited_entropies"]
         # Parsed from ent_coef at set-up; log alpha is the log of the policy's ent_coef_tensor, which is saved.
         derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned", "d_min_"]
         return [*super()._excluded_save_params(), *derived]
