@@ -151,15 +151,16 @@ def adam_first_step(log_alpha: float, gradient: float, lr: float, eps: float = 1
     return log_alpha - lr * gradient / (abs(gradient) + eps)
 
 
-@pytest.mark.parametrize("rule", ["acting", "target"])
+@pytest.mark.parametrize("rule", ["acting", "target", "visited"])
 def test_alpha_steps_on_the_entropy_its_rule_names(monkeypatch, rule):
-    """One gradient step: alpha's gradient is H - target_entropy, H from the acting policy or the soft target."""
+    """One gradient step: alpha's gradient is H - target_entropy, H from the acting policy on the batch, the soft
+    target, or the softmax the policy acted from on the state it visited."""
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", ent_coef_entropy=rule, seed=0, **SMALL)
     model.learn(model.learning_starts + 10)
     # A fresh optimizer, so that the step is Adam's first: its size is then the learning rate (train() sets it).
     model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef])
     seen: dict[str, th.Tensor] = {}
-    policy_entropy, soft_target = model.policy_entropy, model.soft_target
+    policy_entropy, soft_target, sample = model.policy_entropy, model.soft_target, model.particles.sample
 
     def acting(observations):
         seen["acting"] = policy_entropy(observations)
@@ -169,22 +170,63 @@ def test_alpha_steps_on_the_entropy_its_rule_names(monkeypatch, rule):
         targets, seen["target"] = soft_target(*args, **kwargs)
         return targets, seen["target"]
 
+    def particles(*args, **kwargs):
+        seen["particles"], noise = sample(*args, **kwargs)
+        return seen["particles"], noise
+
     monkeypatch.setattr(model, "policy_entropy", acting)
     monkeypatch.setattr(model, "soft_target", target)
     alpha = model.policy.ent_coef_tensor.item()
     log_alpha = model.log_ent_coef.item()
+    if rule == "visited":
+        # One action in the rollout, as collect_rollouts takes it: the softmax it is drawn from is recorded.
+        state = th.as_tensor(model._last_obs)
+        monkeypatch.setattr(model.particles, "sample", particles)
+        model._sample_action(model.learning_starts, None, 1)
+        monkeypatch.setattr(model.particles, "sample", sample)
     model.train(1, batch_size=32)
     if rule == "acting":
         entropy = seen["acting"].item()
-    else:
+    elif rule == "target":
         # The rule adds no evaluation: the acting policy is not evaluated, and the entropy is the target softmax's.
         assert "acting" not in seen and model._entropy_evaluator is None
         entropy = softmax_entropy_by_hand(seen["target"], alpha)
+    else:
+        # Nor does this one: the entropy is that of the softmax over the particles drawn for the visited state.
+        assert "acting" not in seen and model._entropy_evaluator is None and model._visited_entropies == []
+        with th.no_grad():
+            features = model.critic.extract_features(state, model.critic.features_extractor)
+            q_values = model.critic.q_particles(features, seen["particles"][0]).mean(dim=0)
+        entropy = softmax_entropy_by_hand(q_values, alpha)
     gradient = entropy - model.target_entropy_value
     assert model.log_ent_coef.grad.item() == pytest.approx(gradient, rel=1e-5, abs=1e-6)
     lr = model.ent_coef_optimizer.param_groups[0]["lr"]
     assert model.log_ent_coef.item() == pytest.approx(adam_first_step(log_alpha, gradient, lr), abs=1e-6)
     assert model.logger.name_to_value["train/ent_coef_loss"] == pytest.approx(log_alpha * gradient, rel=1e-5, abs=1e-6)
+
+
+def test_alpha_waits_for_an_action_from_the_softmax_with_the_visited_rule():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", ent_coef_entropy="visited", seed=0, **SMALL)
+    # Warm-up actions are not drawn from the softmax: nothing is recorded, and alpha does not move.
+    model.learn(model.learning_starts)
+    assert model._visited_entropies == []
+    log_alpha = model.log_ent_coef.item()
+    model.train(2, batch_size=32)
+    assert model.log_ent_coef.item() == log_alpha
+    # An action of the rollout records one entropy per state (one env here); predict() outside it records none.
+    model._sample_action(model.learning_starts, None, 1)
+    model.predict(model.observation_space.sample(), deterministic=False)
+    assert [entropies.shape for entropies in model._visited_entropies] == [(1,)]
+
+
+@pytest.mark.slow
+def test_alpha_settles_where_the_visited_entropy_meets_its_target(monkeypatch):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", ent_coef_entropy="visited", target_entropy=1.0, seed=0, **SMALL)
+    taken, take = [], model._take_visited_entropy
+    monkeypatch.setattr(model, "_take_visited_entropy", lambda: taken.append(entropy := take()) or entropy)
+    model.learn(2500)
+    # The entropy the policy acted from, over its last 500 steps.
+    assert th.stack(taken[-500:]).mean().item() == pytest.approx(1.0, abs=0.35)
 
 
 @pytest.mark.slow
@@ -194,8 +236,11 @@ def test_alpha_settles_where_the_soft_targets_entropy_meets_its_target():
     assert model.logger.name_to_value["train/target_softmax_entropy"] == pytest.approx(1.0, abs=0.35)
 
 
-def test_the_entropy_rule_is_saved(tmp_path):
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef_entropy="target", seed=0, **SMALL)
-    model.save(tmp_path / "target.zip")
-    loaded = SAP.load(tmp_path / "target.zip")
-    assert loaded.ent_coef_entropy == "target" and loaded._entropy_evaluator is None
+@pytest.mark.parametrize("rule", ["target", "visited"])
+def test_the_entropy_rule_is_saved(tmp_path, rule):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef_entropy=rule, seed=0, **SMALL)
+    model.save(tmp_path / "model.zip")
+    loaded = SAP.load(tmp_path / "model.zip")
+    assert loaded.ent_coef_entropy == rule and loaded._entropy_evaluator is None
+    # What the visited rule records is rebuilt empty, not saved.
+    assert loaded._visited_entropies == ([] if rule == "visited" else None)
