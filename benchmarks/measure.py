@@ -138,6 +138,11 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
             "sap",
             {"ent_coef_entropy": "target", "target_precision": "float32"},
         ),
+        f"SAP defaults, ent_coef_entropy visited (auto: {auto})": ("sap", {"ent_coef_entropy": "visited"}),
+        "SAP defaults, ent_coef_entropy visited, float32": (
+            "sap",
+            {"ent_coef_entropy": "visited", "target_precision": "float32"},
+        ),
         f"SAP defaults, refine_steps 0 (auto: {auto})": ("sap", {"refine_steps": 0}),
         "SAP defaults, refine_steps 0, float32": ("sap", {"refine_steps": 0, "target_precision": "float32"}),
         f"SAP paper N={n} (auto: {auto})": ("sap", paper),

@@ -155,6 +155,8 @@ TABLES = [
     suite("fixed", "suite/refine-5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
+    # The defaults under each rule for a learned alpha, timed on their own (speed --only) for more rounds.
+    measured("throughput.md", "speed-alpha-rules", "speed"),
     # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
     measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),
