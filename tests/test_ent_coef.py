@@ -236,6 +236,12 @@ def test_alpha_settles_where_the_soft_targets_entropy_meets_its_target():
     assert model.logger.name_to_value["train/target_softmax_entropy"] == pytest.approx(1.0, abs=0.35)
 
 
+def test_the_rule_of_a_fixed_alpha_meets_no_combination_check():
+    # A fixed alpha tracks no entropy, so the target rule and a target subset do not contradict each other.
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.3, ent_coef_entropy="target", target_subset=4, **SMALL)
+    assert model.log_ent_coef is None and model.target_subset == 4
+
+
 @pytest.mark.parametrize("rule", ["target", "visited"])
 def test_the_entropy_rule_is_saved(tmp_path, rule):
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef_entropy=rule, seed=0, **SMALL)

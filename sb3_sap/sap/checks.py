@@ -75,6 +75,7 @@ def check_hyperparameters(
     warmup_actions: str,
     n_particles: int,
     target_entropy: float | str,
+    ent_coef: float | str,
     ent_coef_entropy: str,
     d_min: float | str,
     sigma_max: float,
@@ -124,11 +125,13 @@ def check_hyperparameters(
         raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
     if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
         raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
-    _check_combinations(particle_update, resampling, ent_coef_entropy, target_subset, n_particles)
+    # alpha's rule only matters where alpha is learned.
+    entropy_rule = ent_coef_entropy if parse_ent_coef(ent_coef)[1] else None
+    _check_combinations(particle_update, resampling, entropy_rule, target_subset, n_particles)
 
 
 def _check_combinations(
-    particle_update: str, resampling: str, ent_coef_entropy: str, target_subset: int | None, n_particles: int
+    particle_update: str, resampling: str, entropy_rule: str | None, target_subset: int | None, n_particles: int
 ) -> None:
     """Raise a ValueError that names both settings for each pair of valid values that contradict each other."""
     if particle_update == "none" and resampling != "none":
@@ -137,12 +140,13 @@ def _check_combinations(
             f"particle_update='none' (fixed particles) cannot be combined with resampling={resampling!r}: "
             "fixed particles are never re-drawn, so pass resampling='none' too"
         )
-    if ent_coef_entropy == "target" and target_subset is not None and target_subset < n_particles:
+    if entropy_rule == "target" and target_subset is not None and target_subset < n_particles:
         # The subset's softmax spans K particles: its entropy cannot pass log K, which may lie below the target.
         raise ValueError(
-            f"ent_coef_entropy='target' cannot be combined with target_subset={target_subset}: the soft target's "
-            f"softmax then spans {target_subset} of the {n_particles} particles, so alpha would track the entropy of "
-            "a policy that never acts. Pass ent_coef_entropy='acting' with target_subset"
+            f"ent_coef_entropy='target' cannot be combined with target_subset={target_subset} while ent_coef is "
+            f"learned: the soft target's softmax then spans {target_subset} of the {n_particles} particles, so alpha "
+            "would track the entropy of a policy that never acts. Pass ent_coef_entropy='acting' or 'visited' with "
+            "target_subset, or a fixed ent_coef"
         )
 
 

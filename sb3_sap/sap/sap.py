@@ -333,6 +333,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             warmup_actions=self.warmup_actions,
             n_particles=self.n_particles,
             target_entropy=self.target_entropy,
+            ent_coef=self.ent_coef,
             ent_coef_entropy=self.ent_coef_entropy,
             d_min=self.d_min,
             sigma_max=self.sigma_max,
