@@ -216,7 +216,7 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
             model.critic.optimizer.step()
 
         def alpha_step(model: SAP, observations: Any) -> None:
-            # With ent_coef_entropy="target" the entropy comes with the soft target: only the step is left.
+            # With ent_coef_entropy "target" or "visited" the entropy comes free: only the step is left.
             if model.ent_coef_entropy == "acting":
                 entropy = model.policy_entropy(spread_states(observations, ENTROPY_STATES))
             else:
