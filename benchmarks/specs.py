@@ -141,6 +141,8 @@ TABLES = [
     # A candidate for speed: the defaults with ent_coef_entropy "target" (alpha learned at no evaluation of its own).
     suite("ent-target", "suite/ent-target"),
     suite("held-out-ent-target", "suite/held-out-ent-target", {"Ant-v4": 50_000}, sac_records="suite/held-out"),
+    # ent_coef_entropy "visited" (alpha from the softmaxes that acted), screened on Ant-v4, where "target" fell short.
+    suite("ent-visited", "suite/ent-visited", {"Ant-v4": 50_000}),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     # The held-out seeds 30 and 40 of the defaults, on the tasks their values were chosen on.
     suite(
