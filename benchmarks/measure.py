@@ -11,9 +11,10 @@ idle machine: a second busy core changes a rate by up to 4x.
 - ``startup``: what the rl-zoo3 start-up hook costs a Python process that never uses rl-zoo3.
 
 Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
-entry), lives in one process with one torch thread, and is first run past ``learning_starts`` (lowered: it only
-delays the timed part). Then the models take turns, so that a slow phase of the machine falls on all of them; a
-figure is the median over rounds. Training studies are not measured here: they are runs of :mod:`benchmarks.run`.
+entry), lives in one process with one torch thread (``--threads`` sets another count), and is first run past
+``learning_starts`` (lowered: it only delays the timed part). Then the models take turns, so that a slow phase of
+the machine falls on all of them; a figure is the median over rounds.
+Training studies are not measured here: they are runs of :mod:`benchmarks.run`.
 """
 
 import argparse
@@ -402,9 +403,18 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--name", default="speed", help="speed: the record's section, throughput.<name>.json")
     parser.add_argument("--runs", type=int, default=60, help="startup: alternating runs")
     parser.add_argument("--out", type=Path, default=MEASUREMENTS, help="the folder of the measurement records")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        help="torch's intra-op threads: 1, as each run of benchmarks.run has (two threads beside a busy core can run 50x "
+        "slower); on an idle machine, its core count is what a user's single process gets",
+    )
     args = parser.parse_args(argv)
+    if args.threads < 1:
+        parser.error(f"--threads must be at least 1, got {args.threads}")
     threads = th.get_num_threads()
-    th.set_num_threads(1)  # as each run of benchmarks.run has; two threads beside a busy core can run 50x slower
+    th.set_num_threads(args.threads)
     try:
         with tempfile.TemporaryDirectory() as tmp:
             MEASURES[args.measure](args, Path(tmp))

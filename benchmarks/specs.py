@@ -159,6 +159,9 @@ TABLES = [
     measured("throughput.md", "speed", "speed"),
     # The defaults under each rule for a learned alpha, timed on their own (speed --only) for more rounds.
     measured("throughput.md", "speed-alpha-rules", "speed"),
+    # The defaults on a CPU without AVX-512 (AVX2 only), at one torch thread and at the two a user's process gets there.
+    measured("throughput.md", "speed-avx2", "speed"),
+    measured("throughput.md", "speed-avx2-2-threads", "speed"),
     # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
     measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),
