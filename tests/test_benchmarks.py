@@ -334,12 +334,26 @@ def test_cost_measures_off_policy_on_policy_and_variant_runs(tmp_path):
 
 @pytest.mark.slow
 def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
-    tiny = ["--rounds", "2", "--seconds", "0.01", "--learning-starts", "100"]
+    import torch as th
+
+    tiny = ["--rounds", "2", "--seconds", "0.01", "--learning-starts", "100", "--threads", "2"]
+    threads = th.get_num_threads()
     measure.main(["speed", "--only", "SAP defaults, float32", "--name", "speed-test", *tiny, "--out", str(tmp_path)])
+    assert th.get_num_threads() == threads
     text = "\n".join(tables.measured(str(tmp_path / "throughput.speed-test.json")))
     rows = [line.split(" | ")[0].lstrip("| ") for line in text.splitlines() if line.startswith("| ") and "---" not in line]
     assert rows[1:] == ["SAC", "SAP defaults, float32"]
     assert "| 1.00x | 1.00x |" in next(line for line in text.splitlines() if line.startswith("| SAC |"))
+    # The record says which thread count it was timed with.
+    assert "2 intra-op threads" in text
+
+
+def test_measure_refuses_a_thread_count_below_one(tmp_path, capsys):
+    # Tiny settings, so that a measurement that failed to refuse ends at once.
+    tiny = ["--rounds", "1", "--seconds", "0.01", "--learning-starts", "100", "--only", "SAP defaults, float32"]
+    with pytest.raises(SystemExit):
+        measure.main(["speed", "--threads", "0", *tiny, "--out", str(tmp_path)])
+    assert "--threads must be at least 1, got 0" in capsys.readouterr().err
 
 
 def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
