@@ -22,7 +22,7 @@ default: &short_budget
   gamma: 0.9995                     # tuned on HalfCheetah-v4
   n_particles: 8                    # tuned on HalfCheetah-v4
   ent_coef: 'auto'                  # as SAC's; chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
-  ent_coef_entropy: 'acting'        # alpha tracks the acting policy's entropy; 'target' is screened on the suite
+  ent_coef_entropy: 'acting'        # chosen on the 7-task suite: 'target' and 'visited' fell short on Ant-v4
   d_min: 'auto'                     # follows N, the dimension and particle_init_range (0.475 on HalfCheetah-v4)
   sigma_max: 0.058                  # tuned on HalfCheetah-v4
   particle_update_interval: 50      # tuned on HalfCheetah-v4
