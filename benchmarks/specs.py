@@ -148,7 +148,7 @@ TABLES = [
     suite(
         "held-out",
         "suite/held-out",
-        {"Ant-v4": 50_000, "InvertedDoublePendulum-v4": 50_000, "Reacher-v4": 20_000},
+        {"Ant-v4": 50_000, "Swimmer-v4": 50_000, "InvertedDoublePendulum-v4": 50_000, "Reacher-v4": 20_000},
         sac_records=["suite/held-out", "reacher/held-out"],
     ),
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
