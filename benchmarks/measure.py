@@ -13,8 +13,8 @@ idle machine: a second busy core changes a rate by up to 4x.
 Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
 entry), lives in one process with one torch thread (``--threads`` sets another count), and is first run past
 ``learning_starts`` (lowered: it only delays the timed part). Then the models take turns, so that a slow phase of
-the machine falls on all of them; a figure is the median over rounds.
-Training studies are not measured here: they are runs of :mod:`benchmarks.run`.
+the machine falls on all of them; a figure is the median over rounds. Training studies are not measured here:
+they are runs of :mod:`benchmarks.run`.
 """
 
 import argparse

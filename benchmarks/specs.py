@@ -144,7 +144,7 @@ TABLES = [
     # ent_coef_entropy "visited" (alpha from the softmaxes that acted), screened on Ant-v4, where "target" fell short.
     suite("ent-visited", "suite/ent-visited", {"Ant-v4": 50_000}),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
-    # The held-out seeds 30 and 40 of the defaults, on the tasks their values were chosen on.
+    # The held-out seeds 30 and 40 of the defaults: the tasks their values were chosen on, and Swimmer-v4.
     suite(
         "held-out",
         "suite/held-out",
