@@ -462,13 +462,22 @@ def test_auto_d_min_is_the_default_on_six_dimensions_and_follows_n_and_d():
     assert auto_d_min(1, 6) == 0.0
 
 
-def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path):
+def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path, monkeypatch):
     model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, learning_starts=20, batch_size=16,
                 particle_update_interval=5, policy_kwargs=dict(net_arch=[16]))  # fmt: skip
     # It scales with particle_init_range.
     assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1) * model.particle_init_range)
+    # The logged count is of the set the re-draw sees, before it: record that set at each re-draw.
+    before_redraw = []
+    resample = model.particles.resample_
+
+    def recording_resample(method, d_min):
+        before_redraw.append(int(model.particles.diagnostics(model.d_min_)["close_pairs"]))
+        return resample(method, d_min)
+
+    monkeypatch.setattr(model.particles, "resample_", recording_resample)
     model.learn(60)
-    assert model.logger.name_to_value["train/particle_close_pairs"] == model.particles.diagnostics(model.d_min_)["close_pairs"]
+    assert before_redraw and model.logger.name_to_value["train/particle_close_pairs"] == before_redraw[-1]
     model.save(tmp_path / "sap.zip")
     loaded = SAP.load(tmp_path / "sap.zip")
     assert loaded.d_min == "auto" and loaded.d_min_ == model.d_min_
