@@ -1,3 +1,6 @@
+import random
+
+import numpy as np
 import pytest
 import torch as th
 
@@ -11,3 +14,12 @@ def _one_thread():
     th.set_num_threads(1)
     yield
     th.set_num_threads(threads)
+
+
+@pytest.fixture(autouse=True)
+def _seeded():
+    # Each test starts from the same global random state, whatever ran before it on its worker: a test that does
+    # not seed its model draws the same particles and batches on every run, so a failure reproduces.
+    random.seed(0)
+    np.random.seed(0)
+    th.manual_seed(0)
