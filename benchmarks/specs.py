@@ -144,15 +144,13 @@ TABLES = [
     # ent_coef_entropy "visited" (alpha from the softmaxes that acted), screened on Ant-v4, where "target" fell short.
     suite("ent-visited", "suite/ent-visited", {"Ant-v4": 50_000}),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
-    # The held-out seeds 30 and 40 of the defaults: the tasks their values were chosen on, and Swimmer-v4.
+    # The held-out seeds 30 and 40 of the defaults, task by task as both seeds of a task are in.
     suite(
         "held-out",
         "suite/held-out",
-        {"Ant-v4": 50_000, "Swimmer-v4": 50_000, "InvertedDoublePendulum-v4": 50_000, "Reacher-v4": 20_000},
+        {"Hopper-v4": 50_000, "Ant-v4": 50_000, "Swimmer-v4": 50_000, "InvertedDoublePendulum-v4": 50_000, "Reacher-v4": 20_000},
         sac_records=["suite/held-out", "reacher/held-out"],
     ),
-    # Tasks whose held-out seeds are not all run yet, on their own: one seed fewer would cut the aggregate above.
-    suite("held-out-partial", "suite/held-out", {"Hopper-v4": 50_000}, sac_records="suite/held-out"),
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
     Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
