@@ -148,11 +148,21 @@ TABLES = [
     suite(
         "held-out",
         "suite/held-out",
-        {"Hopper-v4": 50_000, "Ant-v4": 50_000, "Swimmer-v4": 50_000, "InvertedDoublePendulum-v4": 50_000, "Reacher-v4": 20_000},
+        {
+            "Hopper-v4": 50_000,
+            "Ant-v4": 50_000,
+            "Swimmer-v4": 50_000,
+            "InvertedDoublePendulum-v4": 50_000,
+            "Reacher-v4": 20_000,
+        },
         sac_records=["suite/held-out", "reacher/held-out"],
     ),
     # Tasks whose held-out seeds are not all run yet, on their own: one seed fewer would cut the aggregate above.
     suite("held-out-partial", "suite/held-out", {CHEETAH: 50_000}, sac_records="suite/held-out"),
+    # Ant-v4's entry with gamma 0.99: seed 0 is the screen's run.
+    suite(
+        "ant-gamma-0.99", "suite/ant-gamma-0.99", {"Ant-v4": 50_000}, runs_of={"Ant-v4": "suite/screen/init-0.5-gamma-0.99"}
+    ),
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
     Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
