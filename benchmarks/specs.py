@@ -74,6 +74,8 @@ def suite(section: str, records: str, budgets: dict[str, int] = SUITE, **kind: A
 
 
 SWIMMER, SHORT_TASKS = ["Swimmer-v4"], [CHEETAH, "Hopper-v4"]
+# The runs of Ant-v4's sap.yml entry (the default entry with gamma 0.99): seed 0 from its screen, the others apart.
+ANT_ENTRY, ANT_ENTRY_SCREEN = "suite/ant-gamma-0.99", "suite/screen/init-0.5-gamma-0.99"
 REACHER_SCREENS = ("gamma-0.99", "refine-5", "d_min-auto", "refine-5-d_min-auto")
 TABLES = [
     # The report: the main table, the variants, rliable's aggregate and the figures, from the main records.
@@ -156,12 +158,19 @@ TABLES = [
             "Reacher-v4": 20_000,
         },
         sac_records=["suite/held-out", "reacher/held-out"],
+        entry_runs={"Ant-v4": [ANT_ENTRY]},
     ),
     # Tasks whose held-out seeds are not all run yet, on their own: one seed fewer would cut the aggregate above.
     suite("held-out-partial", "suite/held-out", {CHEETAH: 50_000}, sac_records="suite/held-out"),
-    # Ant-v4's entry with gamma 0.99: seed 0 is the screen's run.
+    # Ant-v4's entry with gamma 0.99: seed 0 is the screen's run. Its held-out seeds, and the default entry's beside them.
+    suite("ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, runs_of={"Ant-v4": ANT_ENTRY_SCREEN}),
+    suite("held-out-ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, sac_records="suite/held-out"),
+    suite("held-out-ant-default-entry", "suite/held-out", {"Ant-v4": 50_000}, sac_records="suite/held-out"),
+    # sap.yml as it stands on the suite's seeds: the default entry on six tasks and Ant-v4's own entry.
     suite(
-        "ant-gamma-0.99", "suite/ant-gamma-0.99", {"Ant-v4": 50_000}, runs_of={"Ant-v4": "suite/screen/init-0.5-gamma-0.99"}
+        "sap-yml",
+        "suite/refine-5-d_min-auto-init-0.5",
+        entry_runs={"Ant-v4": [ANT_ENTRY_SCREEN, ANT_ENTRY]},
     ),
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
     Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),

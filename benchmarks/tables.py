@@ -158,6 +158,7 @@ def suite(
     sac_records: str | list[str] = "records",
     reps: int = 10_000,
     runs_of: dict[str, str] | None = None,
+    entry_runs: dict[str, list[str]] | None = None,
 ) -> list[str]:
     """
     SAP's runs on a suite of tasks, each normalised by SAC's mean on the same seeds and budget and the random policy's
@@ -171,6 +172,8 @@ def suite(
     :param reps: bootstrap samples of the IQM's interval
     :param runs_of: tasks whose SAP runs also come from another folder, by task: where a candidate's settings resolve
         to those of runs already made (the spec says why); a seed that ``records`` has is taken from there
+    :param entry_runs: tasks whose SAP runs come from these folders instead of ``records``, by task: where a task's
+        own sap.yml entry differs from the entry that ``records`` was run with
     """
     groups = sap_beside(records, sac_records)
     borrowed = {folder: load_runs(RESULTS / folder) for folder in set((runs_of or {}).values())}
@@ -179,6 +182,9 @@ def suite(
         seeds = {run.record["seed"] for run in own}
         extra = [run for run in borrowed[folder].get(("sap", env_id), []) if run.record["seed"] not in seeds]
         groups[("sap", env_id)] = sorted(own + extra, key=lambda run: run.record["seed"])
+    for env_id, folders in (entry_runs or {}).items():
+        runs = [run for folder in folders for run in load_runs(RESULTS / folder).get(("sap", env_id), [])]
+        groups[("sap", env_id)] = sorted(runs, key=lambda run: run.record["seed"])
     lines = [
         f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
         "|---|---|---|---|---|---|---|---|---|",

@@ -442,6 +442,14 @@ def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path
     # A candidate's folder without SAP runs takes none of the other folder's: it has nothing to compare.
     shutil.copytree(folder / "sac", tmp_path / "sac")
     assert tables.suite(str(tmp_path), {ENV: 200}, sac_records=str(folder))[-1] == f"Missing: {ENV} (SAP)."
+    # A task with an entry of its own takes its SAP runs from that entry's folders only, not from ``records``.
+    (seed_0,) = [run for run in (folder / "sap").iterdir() if json.loads((run / "record.json").read_text())["seed"] == 0]
+    shutil.copytree(seed_0, tmp_path / "entry" / "sap" / seed_0.name)
+    lines = tables.suite(
+        str(folder), {ENV: 200}, sac_records=str(folder), reps=100, entry_runs={ENV: [str(tmp_path / "entry")]}
+    )
+    (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
+    assert f"| 0: {returns[('sap', 0)]:.1f} | {returns[('sac', 0)]:.1f} |" in row
 
 
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
