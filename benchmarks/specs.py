@@ -151,6 +151,7 @@ TABLES = [
         "held-out",
         "suite/held-out",
         {
+            CHEETAH: 50_000,
             "Hopper-v4": 50_000,
             "Ant-v4": 50_000,
             "Swimmer-v4": 50_000,
@@ -161,7 +162,7 @@ TABLES = [
         entry_runs={"Ant-v4": [ANT_ENTRY]},
     ),
     # Tasks whose held-out seeds are not all run yet, on their own: one seed fewer would cut the aggregate above.
-    suite("held-out-partial", "suite/held-out", {CHEETAH: 50_000}, sac_records="suite/held-out"),
+    suite("held-out-partial", "suite/held-out", {"Walker2d-v4": 50_000}, sac_records="suite/held-out"),
     # Ant-v4's entry with gamma 0.99: seed 0 is the screen's run. Its held-out seeds, and the default entry's beside them.
     suite("ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, runs_of={"Ant-v4": ANT_ENTRY_SCREEN}),
     suite("held-out-ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, sac_records="suite/held-out"),
