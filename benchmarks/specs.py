@@ -146,13 +146,14 @@ TABLES = [
     # ent_coef_entropy "visited" (alpha from the softmaxes that acted), screened on Ant-v4, where "target" fell short.
     suite("ent-visited", "suite/ent-visited", {"Ant-v4": 50_000}),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
-    # The held-out seeds 30 and 40 of the defaults, task by task as both seeds of a task are in.
+    # The held-out seeds 30 and 40 of sap.yml: the default entry, and Ant-v4's own.
     suite(
         "held-out",
         "suite/held-out",
         {
             CHEETAH: 50_000,
             "Hopper-v4": 50_000,
+            "Walker2d-v4": 50_000,
             "Ant-v4": 50_000,
             "Swimmer-v4": 50_000,
             "InvertedDoublePendulum-v4": 50_000,
@@ -161,8 +162,6 @@ TABLES = [
         sac_records=["suite/held-out", "reacher/held-out"],
         entry_runs={"Ant-v4": [ANT_ENTRY]},
     ),
-    # Tasks whose held-out seeds are not all run yet, on their own: one seed fewer would cut the aggregate above.
-    suite("held-out-partial", "suite/held-out", {"Walker2d-v4": 50_000}, sac_records="suite/held-out"),
     # Ant-v4's entry with gamma 0.99: seed 0 is the screen's run. Its held-out seeds, and the default entry's beside them.
     suite("ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, runs_of={"Ant-v4": ANT_ENTRY_SCREEN}),
     suite("held-out-ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, sac_records="suite/held-out"),
