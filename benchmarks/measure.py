@@ -41,7 +41,7 @@ from benchmarks.protocol import CHEETAH
 from benchmarks.tables import run_kinds
 from benchmarks.training import RunSpec, zoo_manager
 from sb3_sap import PAPER_HYPERPARAMS, SAP
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, spread_states
+from sb3_sap.sap.ent_coef import spread_states
 from sb3_sap.sap.precision import resolve_precision
 
 MEASUREMENTS = RESULTS / "measurements"
@@ -144,6 +144,8 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
             "sap",
             {"ent_coef_entropy": "visited", "target_precision": "float32"},
         ),
+        f"SAP defaults, ent_coef_states 16 (auto: {auto})": ("sap", {"ent_coef_states": 16}),
+        f"SAP defaults, ent_coef_states 8 (auto: {auto})": ("sap", {"ent_coef_states": 8}),
         f"SAP defaults, refine_steps 0 (auto: {auto})": ("sap", {"refine_steps": 0}),
         "SAP defaults, refine_steps 0, float32": ("sap", {"refine_steps": 0, "target_precision": "float32"}),
         f"SAP paper N={n} (auto: {auto})": ("sap", paper),
@@ -219,7 +221,7 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
         def alpha_step(model: SAP, observations: Any) -> None:
             # With ent_coef_entropy "target" or "visited" the entropy comes free: only the step is left.
             if model.ent_coef_entropy == "acting":
-                entropy = model.policy_entropy(spread_states(observations, ENTROPY_STATES))
+                entropy = model.policy_entropy(spread_states(observations, model.ent_coef_states))
             else:
                 entropy = th.ones(())
             model._ent_coef_step(entropy, [])

@@ -108,6 +108,9 @@ def test_auto_save_load(tmp_path):
         (dict(ent_coef="auto", target_entropy=-0.1), "target_entropy"),
         (dict(target_entropy="high"), "target_entropy"),
         (dict(ent_coef_entropy="online"), "ent_coef_entropy"),
+        (dict(ent_coef_states=0), r"ent_coef_states must be an integer in \[1, batch_size=32\]"),
+        (dict(ent_coef_states=33), r"ent_coef_states .*batch_size=32"),
+        (dict(ent_coef_states=2.5), "ent_coef_states"),
         (dict(ent_coef_entropy="target", target_subset=4), "ent_coef_entropy='target'.*target_subset=4"),
     ],
 )
@@ -116,13 +119,22 @@ def test_bad_ent_coef(kwargs, match):
         SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, **kwargs})
 
 
-def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch):
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64})
+@pytest.mark.parametrize("ent_coef_states", [None, 8])
+def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch, tmp_path, ent_coef_states):
+    kwargs = {} if ent_coef_states is None else {"ent_coef_states": ent_coef_states}
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64, **kwargs})
     seen = []
     entropy = model.policy_entropy
     monkeypatch.setattr(model, "policy_entropy", lambda observations: seen.append(len(observations)) or entropy(observations))
     model.learn(model.learning_starts + 5)
-    assert seen and set(seen) == {ENTROPY_STATES}
+    expected = ENTROPY_STATES if ent_coef_states is None else ent_coef_states
+    assert seen and set(seen) == {expected}
+    model.save(tmp_path / "sap.zip")
+    assert SAP.load(tmp_path / "sap.zip").ent_coef_states == expected
+    # A model saved before the setting existed measured the entropy on ENTROPY_STATES states, and loads with them.
+    del model.__dict__["ent_coef_states"]
+    model.save(tmp_path / "old.zip")
+    assert SAP.load(tmp_path / "old.zip").ent_coef_states == ENTROPY_STATES
 
 
 def test_the_entropy_slice_spans_the_batch():

@@ -11,6 +11,17 @@ from sb3_sap.sap.cpu_refinement import CriticArrays, NumpyMeanQ, refine_actions_
 from sb3_sap.sap.refinement import autograd_q_and_gradient, refine_actions
 
 
+def same_climb(actions: th.Tensor, reference: th.Tensor, q_and_gradient) -> bool:
+    """
+    :return: whether two float32 hill-climbs of the same Q agree. Where they do not, they parted on rounding (a ReLU
+        unit at its kink, a step whose Q ties), and must reach the same Q
+    """
+    if th.allclose(actions, reference, rtol=1.3e-6, atol=1e-5):
+        return True
+    th.testing.assert_close(q_and_gradient(actions)[0], q_and_gradient(reference)[0], rtol=1e-4, atol=1e-5)
+    return False
+
+
 def reference_refinement(q_function, action: list[float], n_steps: int, step_size: float) -> list[float]:
     """One state at a time, in plain Python floats, with a finite-difference gradient."""
 
@@ -91,7 +102,10 @@ def test_the_numpy_refinement_is_the_torch_one(net_arch, n_critics):
     policy_kwargs = dict(net_arch=net_arch, n_critics=n_critics)
     model = SAP("MlpPolicy", "Reacher-v4", learning_starts=0, policy_kwargs=policy_kwargs, seed=0)
     critic, arrays = model.policy.critic, CriticArrays(model.policy.critic)
+    # Seeded: the observations are the space's own draws.
+    model.observation_space.seed(0)
     rng = np.random.default_rng(0)
+    parted = 0
     for _ in range(2):
         # The views share the weights' memory: after more training (every weight and bias moved), they still agree.
         model.learn(100)
@@ -105,8 +119,11 @@ def test_the_numpy_refinement_is_the_torch_one(net_arch, n_critics):
             np.testing.assert_allclose(q, q_reference.numpy(), rtol=1e-5, atol=1e-6)
             np.testing.assert_allclose(gradient, gradient_reference.numpy(), rtol=1e-4, atol=1e-6)
             refined = refine_actions_numpy(arrays.views(), features, action, 6, 0.3)
-            th.testing.assert_close(refined, refine_actions(critic.mean_q_and_gradient(features), action, 6, 0.3))
+            reference = refine_actions(critic.mean_q_and_gradient(features), action, 6, 0.3)
+            parted += not same_climb(refined, reference, critic.mean_q_and_gradient(features))
             assert not th.equal(refined, action)
+    # Rounding parts one climb in hundreds; a wrong step rule would part most of these 16.
+    assert parted <= 1
     # Batches, other dtypes and other activations take the torch path.
     assert not arrays.applies(th.zeros(2, 2)) and not arrays.applies(th.zeros(1, 2, dtype=th.float64))
     tanh = SAP("MlpPolicy", "Reacher-v4", policy_kwargs=dict(net_arch=[8], activation_fn=nn.Tanh))

@@ -22,7 +22,8 @@ TARGET_ENTROPY_FRACTION = 0.5
 # finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
 ENT_COEF_BOUNDS = (1e-6, 1e6)
 # alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many of
-# the batch's states it costs an eighth of a 256-state batch, and estimates the same mean.
+# the batch's states it costs an eighth of a 256-state batch, and estimates the same mean. SAP's default
+# ent_coef_states.
 ENTROPY_STATES = 32
 
 
@@ -142,7 +143,7 @@ class LearnedEntCoefMixin:
         the constraint is on how the agent explores, the target's softmax lags behind the acting one by the
         Polyak averaging, and with ``target_subset=K`` it spans only K particles, whose entropy cannot reach
         ``0.5 log N`` when K < sqrt(N). The price: one more evaluation per gradient step, which ``train`` makes
-        on ``ENTROPY_STATES`` of the batch's states.
+        on ``ent_coef_states`` of the batch's states.
 
         :param observations: a batch of observations
         :return: the mean entropy, a scalar

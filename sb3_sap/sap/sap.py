@@ -100,12 +100,16 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         It lies in ``[0, log N]``; ``"auto"`` is ``ent_coef.TARGET_ENTROPY_FRACTION * log(N)``
     :param ent_coef_entropy: with ``ent_coef="auto"``, the softmax whose entropy alpha drives towards
         ``target_entropy``: ``"acting"`` (default), the policy that acts (online critic and particles) on
-        ``ent_coef.ENTROPY_STATES`` of the batch's states, an evaluation of its own at every gradient step; or
+        ``ent_coef_states`` of the batch's states, an evaluation of its own at every gradient step; or
         ``"target"``, the soft target's softmax (target critic and particles, on the next states), which the target
         computes anyway, so that learning alpha costs no evaluation. ``"target"`` cannot be combined with
         ``target_subset``. Or ``"visited"``: the softmaxes the policy acted from in its rollouts since the last
         ``train`` call, on the states it visited, which acting computes anyway; alpha does not move while no such
         action was taken (the warm-up)
+    :param ent_coef_states: with ``ent_coef="auto"`` and ``ent_coef_entropy="acting"``, how many of the batch's states
+        (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer in
+        ``[1, batch_size]`` (default ``ent_coef.ENTROPY_STATES``, 32). Fewer cost less and estimate the same mean, less
+        precisely; the other rules do not use it
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
         (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
@@ -172,6 +176,8 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
     refine_steps: int
     refine_step_size: float
     particle_init_range: float
+    # A model saved before ent_coef_states existed measured the entropy on ENTROPY_STATES states: it loads with them.
+    ent_coef_states: int = ENTROPY_STATES
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
@@ -200,6 +206,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
         ent_coef_entropy: str = "acting",
+        ent_coef_states: int = ENTROPY_STATES,
         d_min: float | str = "auto",
         sigma_max: float | None = None,
         particle_update_interval: int = 50,
@@ -246,6 +253,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.ent_coef_entropy = ent_coef_entropy
+        self.ent_coef_states = ent_coef_states
         self.d_min = d_min
         self.particle_update_interval = particle_update_interval
         self.particle_update = particle_update
@@ -257,11 +265,14 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.target_precision_: str | None = None
         self.target_subset = target_subset
         self.compile_target = compile_target
+        # SB3's __init__ sets it again; ent_coef_states is checked against it first.
+        self.batch_size = batch_size
         self._check_hyperparameters()
         # Cast only once checked: 2.5 particles must raise, not become 2. Each setting takes its default's type.
         for name in POLICY_SETTINGS:
             setattr(self, name, type(POLICY_SETTING_DEFAULTS[name])(getattr(self, name)))
         self.particle_update_interval = int(self.particle_update_interval)
+        self.ent_coef_states = int(ENTROPY_STATES)
         if self.d_min != "auto":
             self.d_min = float(self.d_min)
         if not isinstance(env, str) and env is not None:
@@ -335,6 +346,8 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             target_entropy=self.target_entropy,
             ent_coef=self.ent_coef,
             ent_coef_entropy=self.ent_coef_entropy,
+            ent_coef_states=self.ent_coef_states,
+            batch_size=self.batch_size,
             d_min=self.d_min,
             sigma_max=self.sigma_max,
             particle_update_interval=self.particle_update_interval,
@@ -393,7 +406,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
             if alpha_from_acting:
-                entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
+                entropy = self.policy_entropy(spread_states(replay_data.observations, self.ent_coef_states))
                 entropies.append(entropy)
                 ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
             elif visited is not None:
