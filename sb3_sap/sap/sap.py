@@ -272,7 +272,7 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         for name in POLICY_SETTINGS:
             setattr(self, name, type(POLICY_SETTING_DEFAULTS[name])(getattr(self, name)))
         self.particle_update_interval = int(self.particle_update_interval)
-        self.ent_coef_states = int(ENTROPY_STATES)
+        self.ent_coef_states = int(self.ent_coef_states)
         if self.d_min != "auto":
             self.d_min = float(self.d_min)
         if not isinstance(env, str) and env is not None:
