@@ -78,7 +78,6 @@ def check_hyperparameters(
     ent_coef: float | str,
     ent_coef_entropy: str,
     ent_coef_states: int,
-    batch_size: int,
     d_min: float | str,
     sigma_max: float,
     particle_update_interval: int,
@@ -100,8 +99,8 @@ def check_hyperparameters(
     ):
         if not _is_whole_number(value) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if not _is_whole_number(ent_coef_states) or not 1 <= ent_coef_states <= batch_size:
-        raise ValueError(f"ent_coef_states must be an integer in [1, batch_size={batch_size}], got {ent_coef_states!r}")
+    if not _is_whole_number(ent_coef_states) or ent_coef_states < 1:
+        raise ValueError(f"ent_coef_states must be an integer >= 1, got {ent_coef_states!r}")
     if warmup_steps is not None and (not _is_whole_number(warmup_steps) or warmup_steps < 0):
         raise ValueError(f"warmup_steps must be None or an integer >= 0, got {warmup_steps!r}")
     if not _is_whole_number(refine_steps) or refine_steps < 0:

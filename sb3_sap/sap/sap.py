@@ -107,9 +107,9 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         ``train`` call, on the states it visited, which acting computes anyway; alpha does not move while no such
         action was taken (the warm-up)
     :param ent_coef_states: with ``ent_coef="auto"`` and ``ent_coef_entropy="acting"``, how many of the batch's states
-        (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer in
-        ``[1, batch_size]`` (default ``ent_coef.ENTROPY_STATES``, 32). Fewer cost less and estimate the same mean, less
-        precisely; the other rules do not use it
+        (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer >= 1
+        (default ``ent_coef.ENTROPY_STATES``, 32; a smaller batch is measured whole). Fewer cost less and estimate the
+        same mean, less precisely; the other rules do not use it
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
         (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
@@ -265,8 +265,6 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
         self.target_precision_: str | None = None
         self.target_subset = target_subset
         self.compile_target = compile_target
-        # SB3's __init__ sets it again; ent_coef_states is checked against it first.
-        self.batch_size = batch_size
         self._check_hyperparameters()
         # Cast only once checked: 2.5 particles must raise, not become 2. Each setting takes its default's type.
         for name in POLICY_SETTINGS:
@@ -347,7 +345,6 @@ class SAP(LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
             ent_coef=self.ent_coef,
             ent_coef_entropy=self.ent_coef_entropy,
             ent_coef_states=self.ent_coef_states,
-            batch_size=self.batch_size,
             d_min=self.d_min,
             sigma_max=self.sigma_max,
             particle_update_interval=self.particle_update_interval,
