@@ -96,11 +96,10 @@ def check_hyperparameters(
         ("n_particles", n_particles),
         ("particle_update_interval", particle_update_interval),
         ("n_critics", n_critics),
+        ("ent_coef_states", ent_coef_states),
     ):
         if not _is_whole_number(value) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if not _is_whole_number(ent_coef_states) or ent_coef_states < 1:
-        raise ValueError(f"ent_coef_states must be an integer >= 1, got {ent_coef_states!r}")
     if warmup_steps is not None and (not _is_whole_number(warmup_steps) or warmup_steps < 0):
         raise ValueError(f"warmup_steps must be None or an integer >= 0, got {warmup_steps!r}")
     if not _is_whole_number(refine_steps) or refine_steps < 0:
