@@ -1,13 +1,15 @@
 """
 ``refinement.refine_actions`` on a ReLU critic, in numpy: how the policy refines the action of one state on a CPU.
 
-Acting with one environment refines one row, through about 15 small operations per evaluation of Q and its
-gradient, 6 evaluations with the default 5 steps. At that size a torch operation's fixed cost (several microseconds)
-is most of its time, and numpy's is a fraction of it: the same hill-climb takes less than half as long. The torch
-version stays the reference, and what an exported policy and batches of states run; this one computes the same
-function, to float32 rounding.
+Acting with one environment refines one row: 6 evaluations of Q and its gradient with the default 5 steps, each a
+few matrix-vector products. At that size a torch operation's fixed cost (several microseconds) is most of its time,
+and numpy's is a fraction of it. With one row the activations are vectors, and whether a step is kept is a Python
+comparison instead of a masked update of every array, which halves the count of operations again. The torch version
+stays the reference, and what an exported policy and batches of states run; this one computes the same function, to
+float32 rounding.
 """
 
+import math
 from typing import cast
 
 import numpy as np
@@ -96,21 +98,24 @@ class CriticArrays:
 
 class NumpyMeanQ:
     """
-    Q averaged over the critics, and its gradient in the action, for a few states: what
-    ``ParticleCritic.mean_q_and_gradient`` computes. The critics' units sit side by side in each row, so that the
-    action part of all of them is one product; the deeper layers are multiplied critic by critic, each on its slice.
+    Q averaged over the critics, and its gradient in the action, for one state: what
+    ``ParticleCritic.mean_q_and_gradient`` computes for one row. Its activations are vectors, the critics' units
+    side by side, so that the action part of all of them is one product; the deeper layers are multiplied critic by
+    critic, each into its slice of one buffer.
 
     :param weights: the critic's weights
-    :param features: extracted features of the states, shape ``(B, F)``
+    :param features: extracted features of the state, shape ``(1, F)``
     """
 
     def __init__(self, weights: CriticArrays, features: th.Tensor) -> None:
+        if features.shape[0] != 1:
+            raise ValueError(f"NumpyMeanQ evaluates one state, got features of shape {tuple(features.shape)}")
         self.n_critics = len(weights.state_layers)
-        features_array = array(features)
-        # (B, C H1): each critic's state part, and (C H1, D): the action weights of all critics.
-        self.state_part = np.concatenate([features_array @ weight.T + bias for weight, bias in weights.state_layers], axis=1)
+        state = array(features)[0]
+        # (C H1,): each critic's state part, and (C H1, D): the action weights of all critics.
+        self.state_part = np.concatenate([np.dot(weight, state) + bias for weight, bias in weights.state_layers])
         self.action_weight = np.concatenate(weights.action_weights)
-        # Per layer: the critics' weights (each (out, in)), and their biases side by side.
+        # Per layer: the critics' weights (each (out, in)) and their biases side by side.
         self.hidden = [
             ([weight for weight, _ in layer], np.concatenate([bias for _, bias in layer])) for layer in weights.hidden
         ]
@@ -118,70 +123,78 @@ class NumpyMeanQ:
         self.last_weight = np.concatenate([weight for weight, _ in weights.last]) / self.n_critics
         self.last_bias = sum(bias[0] for _, bias in weights.last) / self.n_critics
 
-    def _per_critic(self, rows: Array, weights: list[Array], transpose: bool) -> Array:
-        """:return: each critic's slice of ``rows`` times its weight (``W^T`` forward, ``W`` backward), side by side"""
-        width = rows.shape[1] // self.n_critics
-        return np.concatenate(
-            [rows[:, i * width : (i + 1) * width] @ (weight.T if transpose else weight) for i, weight in enumerate(weights)],
-            axis=1,
-        )
-
-    def __call__(self, actions: Array, gradient: bool = True) -> tuple[Array, Array | None]:
+    def evaluate(self, action: Array, gradient: bool = True) -> tuple[float, Array | None]:
         """
-        :param actions: one action per state, shape ``(B, D)``
+        :param action: the action, shape ``(D,)``
         :param gradient: whether to compute the gradient too
-        :return: ``Q (B,)`` and ``dQ/da (B, D)`` (None without ``gradient``)
+        :return: ``Q`` and ``dQ/da (D,)`` (None without ``gradient``)
         """
-        hidden = self.state_part + actions @ self.action_weight.T
+        hidden = np.dot(self.action_weight, action)
+        hidden += self.state_part
         np.maximum(hidden, 0, out=hidden)
         activations = [hidden]
         for weights, bias in self.hidden:
-            hidden = self._per_critic(hidden, weights, transpose=True)
-            hidden += bias
-            np.maximum(hidden, 0, out=hidden)
+            out_width, width = weights[0].shape
+            output = np.empty_like(bias)
+            for i, weight in enumerate(weights):
+                np.dot(weight, hidden[i * width : (i + 1) * width], out=output[i * out_width : (i + 1) * out_width])
+            output += bias
+            hidden = np.maximum(output, 0, out=output)
             activations.append(hidden)
-        q_values = hidden @ self.last_weight + self.last_bias
+        q_value = float(np.dot(hidden, self.last_weight) + self.last_bias)
         if not gradient:
-            return q_values, None
+            return q_value, None
         # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
-        back = np.where(hidden > 0, self.last_weight, np.float32(0))
+        back = self.last_weight * (hidden > 0)
         for (weights, _), activation in zip(reversed(self.hidden), reversed(activations[:-1]), strict=True):
-            back = self._per_critic(back, weights, transpose=False)
-            back *= activation > 0
-        return q_values, back @ self.action_weight
+            out_width, width = weights[0].shape
+            below = np.empty_like(activation)
+            for i, weight in enumerate(weights):
+                np.dot(back[i * out_width : (i + 1) * out_width], weight, out=below[i * width : (i + 1) * width])
+            below *= activation > 0
+            back = below
+        return q_value, np.dot(back, self.action_weight)
+
+    def __call__(self, actions: Array, gradient: bool = True) -> tuple[Array, Array | None]:
+        """
+        :param actions: the action, shape ``(1, D)``
+        :param gradient: whether to compute the gradient too
+        :return: ``Q (1,)`` and ``dQ/da (1, D)`` (None without ``gradient``)
+        """
+        q_value, action_gradient = self.evaluate(actions[0], gradient)
+        return np.array([q_value], dtype=np.float32), None if action_gradient is None else action_gradient[None]
 
 
 def refine_actions_numpy(
     weights: CriticArrays, features: th.Tensor, actions: th.Tensor, n_steps: int, step_size: float
 ) -> th.Tensor:
     """
-    ``refine_actions(critic.mean_q_and_gradient(features), actions, n_steps, step_size)`` in numpy, where
-    ``CriticArrays.applies``. The last candidate's gradient is not computed: no step follows it.
+    ``refine_actions(critic.mean_q_and_gradient(features), actions, n_steps, step_size)`` in numpy for one state,
+    where ``CriticArrays.applies``. With one row, whether a step is taken is a Python comparison, not a masked
+    update. The last candidate's gradient is not computed: no step follows it.
 
     :param weights: the critic whose mean Q is climbed, its views current (``applies`` or ``views`` refreshes them)
-    :param features: extracted features, shape ``(B, F)``
-    :param actions: the starting actions, shape ``(B, D)``
-    :param n_steps: number of steps (0: the actions come back unchanged)
+    :param features: extracted features, shape ``(1, F)``
+    :param actions: the starting action, shape ``(1, D)``
+    :param n_steps: number of steps (0: the action comes back unchanged)
     :param step_size: length of the first step, in the scaled action space
-    :return: the refined actions, a new float32 tensor of shape ``(B, D)``
+    :return: the refined action, a new float32 tensor of shape ``(1, D)``
     """
     if n_steps == 0:
         return actions
-    q_and_gradient = NumpyMeanQ(weights, features)
-    current = actions.detach().numpy()
-    steps = np.full((current.shape[0], 1), step_size, dtype=np.float32)
-    q_current, gradient = q_and_gradient(current)
+    mean_q = NumpyMeanQ(weights, features)
+    current = actions.detach().numpy()[0]
+    q_current, gradient = mean_q.evaluate(current)
     for step in range(n_steps):
         assert gradient is not None
-        norm = np.sqrt(np.einsum("ij,ij->i", gradient, gradient))[:, None]
-        candidate = current + steps * (gradient / np.maximum(norm, GRADIENT_EPSILON))
-        np.clip(candidate, -1.0, 1.0, out=candidate)
-        q_candidate, candidate_gradient = q_and_gradient(candidate, gradient=step < n_steps - 1)
-        better = q_candidate > q_current
-        rows = better[:, None]
-        current = np.where(rows, candidate, current)
-        q_current = np.where(better, q_candidate, q_current)
-        if candidate_gradient is not None:
-            gradient = np.where(rows, candidate_gradient, gradient)
-        steps = np.where(rows, steps, steps / 2)
-    return th.from_numpy(current)
+        norm = math.sqrt(float(np.dot(gradient, gradient)))
+        candidate = current + np.float32(step_size / max(norm, GRADIENT_EPSILON)) * gradient
+        np.minimum(candidate, 1.0, out=candidate)
+        np.maximum(candidate, -1.0, out=candidate)
+        q_candidate, candidate_gradient = mean_q.evaluate(candidate, gradient=step < n_steps - 1)
+        if q_candidate > q_current:
+            current, q_current = candidate, q_candidate
+            gradient = gradient if candidate_gradient is None else candidate_gradient
+        else:
+            step_size /= 2
+    return th.from_numpy(current[None].copy())
