@@ -145,8 +145,10 @@ TABLES = [
     suite("held-out-ent-target", "suite/held-out-ent-target", {"Ant-v4": 50_000}, sac_records="suite/held-out"),
     # ent_coef_entropy "visited" (alpha from the softmaxes that acted), screened on Ant-v4, where "target" fell short.
     suite("ent-visited", "suite/ent-visited", {"Ant-v4": 50_000}),
-    # ent_coef_states 8 (the acting rule on a quarter of its states), screened on Ant-v4 with its entry (gamma 0.99).
-    suite("ent-states-8", "suite/ent-states-8", {"Ant-v4": 50_000}),
+    # ent_coef_states 8 (the acting rule on a quarter of its states): screened on Ant-v4 with its entry (gamma 0.99),
+    # then run on the whole suite, task by task; the table lists what is still missing.
+    suite("ent-states-8", "suite/ent-states-8"),
+    suite("held-out-ent-states-8", "suite/held-out-ent-states-8", sac_records=["suite/held-out", "reacher/held-out"]),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     # The held-out seeds 30 and 40 of sap.yml: the default entry, and Ant-v4's own.
     suite(
@@ -187,6 +189,9 @@ TABLES = [
     measured("throughput.md", "speed-avx2-2-threads", "speed"),
     # The acting entropy on 8 states (ent_coef_states) beside the defaults, on the AVX2-only CPU.
     measured("throughput.md", "speed-ent-states", "speed"),
+    # After the one-state refinement in vectors: the defaults and 8 states, at one thread and at two, on a quiet machine.
+    measured("throughput.md", "speed-vectors", "speed"),
+    measured("throughput.md", "speed-vectors-2-threads", "speed"),
     # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
     measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),

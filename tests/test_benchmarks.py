@@ -36,9 +36,11 @@ def subprocess_env() -> dict[str, str]:
 
 
 @pytest.fixture(scope="session")
-def tiny_grid(tmp_path_factory: pytest.TempPathFactory, worker_id: str) -> tuple[Path, dict]:
+def tiny_grid(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     """The tiny grid, run once per session: the first pytest-xdist worker runs it, the other reads it."""
-    root = tmp_path_factory.mktemp("shared") if worker_id == "master" else tmp_path_factory.getbasetemp().parent
+    # Without xdist (``-p no:xdist``, or its plugin absent) there is one process, and no worker_id fixture.
+    in_worker = "PYTEST_XDIST_WORKER" in os.environ
+    root = tmp_path_factory.getbasetemp().parent if in_worker else tmp_path_factory.mktemp("shared")
     folder, outcome = root / "tiny_grid", root / "tiny_grid.json"
     with FileLock(str(root / "tiny_grid.lock")):
         if not outcome.exists():

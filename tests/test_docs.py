@@ -92,11 +92,11 @@ def test_the_readme_states_only_measured_returns():
     """Every decimal figure of the README's Results paragraph is in the results files it summarises."""
     text = README.read_text()
     results = text.split("## Results", 1)[1].split("\n## ", 1)[0]
-    reports = "".join((RESULTS / name).read_text() for name in ("benchmark.md", "suite.md"))
+    reports = "".join((RESULTS / name).read_text() for name in ("benchmark.md", "suite.md", "throughput.md"))
     figures = re.findall(r"-?\d+\.\d+", results)
     assert figures, "the README's Results section states no figure"
     missing = [figure for figure in figures if figure not in reports]
-    assert not missing, f"README figures that benchmarks/results/benchmark.md and suite.md do not hold: {missing}"
+    assert not missing, f"README figures that the benchmark, suite and throughput reports do not hold: {missing}"
 
 
 def test_the_sap_page_lists_every_logged_key():
