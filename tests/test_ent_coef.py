@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 import torch as th
 
+import sb3_sap.sap.sap as sap_module
 from sb3_sap import SAP
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, LEGACY_ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
 
 SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
 
@@ -130,10 +131,13 @@ def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch, tmp_
     assert seen and set(seen) == {expected}
     model.save(tmp_path / "sap.zip")
     assert SAP.load(tmp_path / "sap.zip").ent_coef_states == expected
-    # A model saved before the setting existed measured the entropy on ENTROPY_STATES states, and loads with them.
+    # A model saved before the setting existed measured the entropy on 32 states, and loads with them whatever the
+    # default has become since.
     del model.__dict__["ent_coef_states"]
     model.save(tmp_path / "old.zip")
-    assert SAP.load(tmp_path / "old.zip").ent_coef_states == ENTROPY_STATES
+    monkeypatch.setattr(sap_module, "ENTROPY_STATES", LEGACY_ENTROPY_STATES // 2)
+    assert SAP.load(tmp_path / "old.zip").ent_coef_states == LEGACY_ENTROPY_STATES == 32
+    assert SAP("MlpPolicy", "Pendulum-v1", buffer_size=1).ent_coef_states == LEGACY_ENTROPY_STATES // 2
 
 
 def test_the_entropy_slice_spans_the_batch():
@@ -143,7 +147,8 @@ def test_the_entropy_slice_spans_the_batch():
     assert taken.shape == (ENTROPY_STATES, 1) and taken[0] == 0 and taken[-1] >= 256 - 256 // ENTROPY_STATES
     taken = spread_states({"observation": batch, "goal": batch + 1000}, ENTROPY_STATES)
     assert th.equal(taken["goal"] - 1000, taken["observation"]) and len(taken["goal"]) == ENTROPY_STATES
-    assert th.equal(spread_states(batch[:10], ENTROPY_STATES), batch[:10])
+    small = batch[: ENTROPY_STATES // 2]
+    assert th.equal(spread_states(small, ENTROPY_STATES), small)
 
 
 def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> float:

@@ -25,6 +25,8 @@ ENT_COEF_BOUNDS = (1e-6, 1e6)
 # the batch's states it costs an eighth of a 256-state batch, and estimates the same mean. SAP's default
 # ent_coef_states.
 ENTROPY_STATES = 32
+# What a model saved before ent_coef_states existed measured the entropy on: it loads with this many states.
+LEGACY_ENTROPY_STATES = 32
 
 
 def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:

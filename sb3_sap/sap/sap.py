@@ -24,7 +24,7 @@ from sb3_sap.sap.checks import (
     resolve_policy_settings,
 )
 from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, LearnedEntCoefMixin, spread_states
+from sb3_sap.sap.ent_coef import ENTROPY_STATES, LEGACY_ENTROPY_STATES, LearnedEntCoefMixin, spread_states
 from sb3_sap.sap.particle_q import ParticleQEvaluator
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
@@ -106,8 +106,9 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         action was taken (the warm-up)
     :param ent_coef_states: with ``ent_coef="auto"`` and ``ent_coef_entropy="acting"``, how many of the batch's states
         (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer >= 1
-        (default ``ent_coef.ENTROPY_STATES``, 32; a smaller batch is measured whole). Fewer cost less and estimate the
-        same mean, less precisely; the other rules do not use it
+        (``None``, the default: ``ent_coef.ENTROPY_STATES``, 32; a smaller batch is measured whole; a model saved before
+        the setting existed loads with the 32 it was trained with, whatever the default). Fewer cost less and
+        estimate the same mean, less precisely; the other rules do not use it
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
         (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
         dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
@@ -174,8 +175,8 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
     refine_steps: int
     refine_step_size: float
     particle_init_range: float
-    # A model saved before ent_coef_states existed measured the entropy on ENTROPY_STATES states: it loads with them.
-    ent_coef_states: int = ENTROPY_STATES
+    # A model saved before ent_coef_states existed measured the entropy on 32 states: it loads with them.
+    ent_coef_states: int = LEGACY_ENTROPY_STATES
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
@@ -204,7 +205,7 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
         ent_coef_entropy: str = "acting",
-        ent_coef_states: int = ENTROPY_STATES,
+        ent_coef_states: int | None = None,
         d_min: float | str = "auto",
         sigma_max: float | None = None,
         particle_update_interval: int = 50,
@@ -251,7 +252,10 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
         self.ent_coef_entropy = ent_coef_entropy
-        self.ent_coef_states = ent_coef_states
+        # SB3's load builds the model with _init_setup_model=False, then restores the saved attributes: a model saved
+        # before ent_coef_states existed keeps the class attribute, the 32 states it was trained with.
+        if ent_coef_states is not None or _init_setup_model:
+            self.ent_coef_states = ENTROPY_STATES if ent_coef_states is None else ent_coef_states
         self.d_min = d_min
         self.particle_update_interval = particle_update_interval
         self.particle_update = particle_update
