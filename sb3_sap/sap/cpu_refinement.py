@@ -123,6 +123,18 @@ class NumpyMeanQ:
         self.last_weight = np.concatenate([weight for weight, _ in weights.last]) / self.n_critics
         self.last_bias = sum(bias[0] for _, bias in weights.last) / self.n_critics
 
+    def _per_critic(self, vector: Array, weights: list[Array], forward: bool) -> Array:
+        """:return: each critic's slice of ``vector`` through its weight (``W x`` forward, ``x W`` backward), side by side"""
+        out_width, width = weights[0].shape if forward else weights[0].shape[::-1]
+        output = np.empty(out_width * len(weights), dtype=vector.dtype)
+        for i, weight in enumerate(weights):
+            part, out = vector[i * width : (i + 1) * width], output[i * out_width : (i + 1) * out_width]
+            if forward:
+                np.dot(weight, part, out=out)
+            else:
+                np.dot(part, weight, out=out)
+        return output
+
     def evaluate(self, action: Array, gradient: bool = True) -> tuple[float, Array | None]:
         """
         :param action: the action, shape ``(D,)``
@@ -134,10 +146,7 @@ class NumpyMeanQ:
         np.maximum(hidden, 0, out=hidden)
         activations = [hidden]
         for weights, bias in self.hidden:
-            out_width, width = weights[0].shape
-            output = np.empty_like(bias)
-            for i, weight in enumerate(weights):
-                np.dot(weight, hidden[i * width : (i + 1) * width], out=output[i * out_width : (i + 1) * out_width])
+            output = self._per_critic(hidden, weights, forward=True)
             output += bias
             hidden = np.maximum(output, 0, out=output)
             activations.append(hidden)
@@ -147,10 +156,7 @@ class NumpyMeanQ:
         # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
         back = self.last_weight * (hidden > 0)
         for (weights, _), activation in zip(reversed(self.hidden), reversed(activations[:-1]), strict=True):
-            out_width, width = weights[0].shape
-            below = np.empty_like(activation)
-            for i, weight in enumerate(weights):
-                np.dot(back[i * out_width : (i + 1) * out_width], weight, out=below[i * width : (i + 1) * width])
+            below = self._per_critic(back, weights, forward=False)
             below *= activation > 0
             back = below
         return q_value, np.dot(back, self.action_weight)
