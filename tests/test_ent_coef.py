@@ -119,7 +119,7 @@ def test_bad_ent_coef(kwargs, match):
         SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, **kwargs})
 
 
-@pytest.mark.parametrize("ent_coef_states", [None, 8])
+@pytest.mark.parametrize("ent_coef_states", [None, 32])
 def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch, tmp_path, ent_coef_states):
     kwargs = {} if ent_coef_states is None else {"ent_coef_states": ent_coef_states}
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64, **kwargs})

@@ -22,9 +22,9 @@ TARGET_ENTROPY_FRACTION = 0.5
 # finite Q that float32 holds, and the policy at the lower bound is greedy to within float32's resolution.
 ENT_COEF_BOUNDS = (1e-6, 1e6)
 # alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many of
-# the batch's states it costs an eighth of a 256-state batch, and estimates the same mean. SAP's default
+# the batch's states it costs a thirty-second of a 256-state batch, and estimates the same mean. SAP's default
 # ent_coef_states.
-ENTROPY_STATES = 32
+ENTROPY_STATES = 8
 # What a model saved before ent_coef_states existed measured the entropy on: it loads with this many states.
 LEGACY_ENTROPY_STATES = 32
 

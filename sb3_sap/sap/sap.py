@@ -106,7 +106,7 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         action was taken (the warm-up)
     :param ent_coef_states: with ``ent_coef="auto"`` and ``ent_coef_entropy="acting"``, how many of the batch's states
         (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer >= 1
-        (``None``, the default: ``ent_coef.ENTROPY_STATES``, 32; a smaller batch is measured whole; a model saved before
+        (``None``, the default: ``ent_coef.ENTROPY_STATES``, 8; a smaller batch is measured whole; a model saved before
         the setting existed loads with the 32 it was trained with, whatever the default). Fewer cost less and
         estimate the same mean, less precisely; the other rules do not use it
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
