@@ -149,6 +149,8 @@ TABLES = [
     # then run on the whole suite, task by task; the table lists what is still missing.
     suite("ent-states-8", "suite/ent-states-8"),
     suite("held-out-ent-states-8", "suite/held-out-ent-states-8", sac_records=["suite/held-out", "reacher/held-out"]),
+    # Item 4 of the suite again, for the defaults with ent_coef_states 8: the same values with fixed particles.
+    suite("fixed-ent-states-8", "suite/ent-states-8-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
     # The held-out seeds 30 and 40 of sap.yml: the default entry, and Ant-v4's own.
     suite(
@@ -170,9 +172,9 @@ TABLES = [
     suite("ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, runs_of={"Ant-v4": ANT_ENTRY_SCREEN}),
     suite("held-out-ant-gamma-0.99", ANT_ENTRY, {"Ant-v4": 50_000}, sac_records="suite/held-out"),
     suite("held-out-ant-default-entry", "suite/held-out", {"Ant-v4": 50_000}, sac_records="suite/held-out"),
-    # sap.yml as it stands on the suite's seeds: the default entry on six tasks and Ant-v4's own entry.
+    # sap.yml before ent_coef_states 8, on the suite's seeds: the default entry on six tasks and Ant-v4's own entry.
     suite(
-        "sap-yml",
+        "sap-yml-ent-states-32",
         "suite/refine-5-d_min-auto-init-0.5",
         entry_runs={"Ant-v4": [ANT_ENTRY_SCREEN, ANT_ENTRY]},
     ),
@@ -192,6 +194,9 @@ TABLES = [
     # After the one-state refinement in vectors: the defaults and 8 states, at one thread and at two, on a quiet machine.
     measured("throughput.md", "speed-vectors", "speed"),
     measured("throughput.md", "speed-vectors-2-threads", "speed"),
+    # The defaults once ent_coef_states became 8, beside 32, at one thread and at two, on the AVX2-only CPU.
+    measured("throughput.md", "speed-defaults-8", "speed"),
+    measured("throughput.md", "speed-defaults-8-2-threads", "speed"),
     # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
     measured("throughput.md", "speed-amx", "speed"),
     measured("throughput.md", "returns"),
