@@ -74,6 +74,8 @@ def suite(section: str, records: str, budgets: dict[str, int] = SUITE, **kind: A
 
 
 SWIMMER, SHORT_TASKS = ["Swimmer-v4"], [CHEETAH, "Hopper-v4"]
+# Item 4 of the suite, "does the particle update matter?": a candidate against itself with fixed particles.
+FIXED_TASKS = {task: SUITE[task] for task in ("Reacher-v4", CHEETAH)}
 # The runs of Ant-v4's sap.yml entry (the default entry with gamma 0.99): seed 0 from its screen, the others apart.
 ANT_ENTRY, ANT_ENTRY_SCREEN = "suite/ant-gamma-0.99", "suite/screen/init-0.5-gamma-0.99"
 REACHER_SCREENS = ("gamma-0.99", "refine-5", "d_min-auto", "refine-5-d_min-auto")
@@ -150,8 +152,8 @@ TABLES = [
     suite("ent-states-8", "suite/ent-states-8"),
     suite("held-out-ent-states-8", "suite/held-out-ent-states-8", sac_records=["suite/held-out", "reacher/held-out"]),
     # Item 4 of the suite again, for the defaults with ent_coef_states 8: the same values with fixed particles.
-    suite("fixed-ent-states-8", "suite/ent-states-8-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
-    suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
+    suite("fixed-ent-states-8", "suite/ent-states-8-fixed", FIXED_TASKS),
+    suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", FIXED_TASKS),
     # The held-out seeds 30 and 40 of sap.yml: the default entry, and Ant-v4's own.
     suite(
         "held-out",
@@ -181,7 +183,7 @@ TABLES = [
     # Screens on Ant-v4 (seed 0): the candidate with one more change each.
     Table("suite.md", "suite-ant-screens", "diagnosis", {"records": "suite/screen", "against": "sap.yml's entry"}),
     # Item 4 of the suite: the candidate with fixed particles (no particle step, no resampling).
-    suite("fixed", "suite/refine-5-fixed", {"Reacher-v4": 20_000, CHEETAH: 50_000}),
+    suite("fixed", "suite/refine-5-fixed", FIXED_TASKS),
     measured("cost.md", "cost-rates", "cost-rates"),
     measured("throughput.md", "speed", "speed"),
     # The defaults under each rule for a learned alpha, timed on their own (speed --only) for more rounds.
