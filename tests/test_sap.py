@@ -7,9 +7,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.envs import FakeImageEnv, IdentityEnv, SimpleMultiObsEnv
+from stable_baselines3.common.envs import BitFlippingEnv, FakeImageEnv, IdentityEnv, SimpleMultiObsEnv
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
@@ -379,6 +380,33 @@ def test_a_model_loaded_without_env_defers_its_replay_buffer(tmp_path):
     assert loaded.replay_buffer.buffer_size == 5000 and loaded.replay_buffer.size() == 60
     # With an env at load time the buffer is built at once, as SB3 does.
     assert SAP.load(tmp_path / "sap.zip", env=make_vec_env("Pendulum-v1")).replay_buffer.buffer_size == 5000
+
+
+def test_a_her_model_resumes_and_acts_when_loaded_without_env(tmp_path):
+    env = BitFlippingEnv(n_bits=4, continuous=True, max_steps=4)
+    her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=2), buffer_size=1000)
+    model = SAP("MultiInputPolicy", env, **{**SMALL, **her}, seed=0)
+    model.learn(100)
+    model.save(tmp_path / "sap.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    # With an env, the HER buffer loads back as it was saved, and training goes on from it.
+    resumed = SAP.load(tmp_path / "sap.zip", env=env)
+    resumed.load_replay_buffer(tmp_path / "buffer.pkl")
+    assert isinstance(resumed.replay_buffer, HerReplayBuffer) and resumed.replay_buffer.size() == 100
+    for key, values in model.replay_buffer.observations.items():
+        np.testing.assert_array_equal(resumed.replay_buffer.observations[key], values)
+    resumed.learn(20, reset_num_timesteps=False)
+    assert resumed.num_timesteps == 120
+    # Without one, it acts, and the buffer (which needs the env to recompute rewards) waits for set_env().
+    loaded = SAP.load(tmp_path / "sap.zip")
+    assert loaded.replay_buffer.buffer_size == 1 and not isinstance(loaded.replay_buffer, HerReplayBuffer)
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+    with pytest.raises(ValueError, match="HerReplayBuffer needs an environment"):
+        loaded.save_replay_buffer(tmp_path / "empty.pkl")
+    loaded.set_env(env)
+    loaded.learn(60)
+    assert isinstance(loaded.replay_buffer, HerReplayBuffer) and loaded.replay_buffer.size() == 60
 
 
 # --- warm-up, episode ends, asymmetric bounds -------------------------------------------------------------

@@ -4,6 +4,8 @@ import io
 import pathlib
 from typing import Any
 
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
@@ -15,7 +17,8 @@ class DeferredReplayBufferMixin(OffPolicyAlgorithm):
     replay buffer when a model is built, also when it is loaded without an env only to act (rl-zoo3's
     enjoy, a deployed controller): with ``buffer_size=1e6`` that is gigabytes for nothing. Such a model
     gets a one-slot placeholder, and the buffer of ``buffer_size`` at ``learn()``, ``save_replay_buffer()``
-    or ``load_replay_buffer()``.
+    or ``load_replay_buffer()``. A ``HerReplayBuffer`` cannot be built without the env whose rewards it
+    recomputes, so its placeholder is a one-slot ``DictReplayBuffer``, and the real buffer waits for ``set_env()``.
     """
 
     _replay_buffer_deferred: bool = False
@@ -25,6 +28,11 @@ class DeferredReplayBufferMixin(OffPolicyAlgorithm):
         buffer_size = self.buffer_size
         if self._replay_buffer_deferred:
             self.buffer_size = 1
+            if self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, HerReplayBuffer):
+                assert isinstance(self.observation_space, spaces.Dict), "HerReplayBuffer stores Dict observations"
+                self.replay_buffer = DictReplayBuffer(
+                    1, self.observation_space, self.action_space, device=self.device, n_envs=self.n_envs
+                )
         try:
             super()._setup_model()
         finally:
@@ -37,6 +45,11 @@ class DeferredReplayBufferMixin(OffPolicyAlgorithm):
         replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
         assert self.replay_buffer_class is not None, "_setup_model() chooses the class before any buffer exists"
         if issubclass(self.replay_buffer_class, HerReplayBuffer):
+            if self.env is None:
+                raise ValueError(
+                    "replay_buffer_class=HerReplayBuffer needs an environment to build its buffer: pass env to load() "
+                    "or call set_env() first"
+                )
             replay_buffer_kwargs["env"] = self.env
         self.replay_buffer = self.replay_buffer_class(
             self.buffer_size,
