@@ -180,6 +180,22 @@ def test_one_state_acts_in_numpy_as_the_batched_path_does(monkeypatch, determini
         assert draws.unique(dim=0).shape[0] > 1
 
 
+def test_one_state_acts_on_weights_that_replaced_the_critics():
+    model, other = small_model(refine_steps=5), small_model(refine_steps=5, seed=1)
+    model.observation_space.seed(0)
+    observations = [model.observation_space.sample() for _ in range(8)]
+    before = [model.predict(observation, deterministic=True)[0] for observation in observations]  # views made here
+    # assign=True puts the other model's tensors in place of the parameters, instead of copying into them.
+    model.policy.critic.load_state_dict(other.policy.critic.state_dict(), assign=True)
+    model.policy.particles.load_state_dict(other.policy.particles.state_dict())
+    for observation, old in zip(observations, before, strict=True):
+        expected = other.predict(observation, deterministic=True)[0]
+        assert not np.allclose(old, expected)
+        np.testing.assert_allclose(model.predict(observation, deterministic=True)[0], expected, rtol=1e-5, atol=1e-6)
+        batch = model.predict(np.stack([observation, observation]), deterministic=True)[0]
+        np.testing.assert_allclose(batch[0], expected, rtol=1e-5, atol=1e-6)
+
+
 def small_model(**kwargs) -> SAP:
     kwargs = {"n_particles": 8, "learning_starts": 0, "policy_kwargs": dict(net_arch=[32, 32]), "seed": 0, **kwargs}
     return SAP("MlpPolicy", "Pendulum-v1", **kwargs)

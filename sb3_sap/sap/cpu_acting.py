@@ -36,20 +36,26 @@ def array(tensor: th.Tensor) -> Array:
 class CriticArrays:
     """
     Numpy views of a ReLU critic's weights. They share the weights' memory, so an optimizer's in-place steps
-    show in them; they are made again only when a parameter's storage changes (a move, a change of dtype).
+    show in them; they are made again only when a parameter's storage changes (a move, a change of dtype, or a
+    parameter replaced, as ``load_state_dict(..., assign=True)`` replaces them).
 
     :param critic: the critic
     """
 
     def __init__(self, critic: ParticleCritic) -> None:
         self.critic = critic
-        self._parameters = list(critic.parameters())
+        # Where each parameter lives (found at the first refresh), read again at each refresh: a module's parameter
+        # may be replaced by another.
+        self._slots: list[tuple[nn.Module, str]] | None = None
         self._storage: list[int] = []
         self._in_numpy = False
 
     def __getstate__(self) -> dict:
         # Views are not state: a copy makes its own at its first use.
-        return {"critic": self.critic, "_parameters": self._parameters, "_storage": [], "_in_numpy": False}
+        return {"critic": self.critic}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["critic"])  # type: ignore[misc]  # the state is the critic alone
 
     def applies(self, rows: th.Tensor) -> bool:
         """
@@ -76,13 +82,19 @@ class CriticArrays:
 
         :return: whether every parameter is a float32 CPU tensor small enough for numpy's calling thread
         """
-        storage = [parameter.data_ptr() for parameter in self._parameters]
+        if self._slots is None:
+            modules = self.critic.modules()
+            self._slots = [
+                (module, name) for module in modules for name, value in module._parameters.items() if value is not None
+            ]
+        parameters = [cast(th.Tensor, module._parameters[name]) for module, name in self._slots]
+        storage = [parameter.data_ptr() for parameter in parameters]
         if storage == self._storage:
             return self._in_numpy
         self._storage = storage
         self._in_numpy = all(
             parameter.dtype == th.float32 and parameter.device.type == "cpu" and parameter.numel() <= MAX_WEIGHT_SIZE
-            for parameter in self._parameters
+            for parameter in parameters
         )
         if self._in_numpy:
             critic = self.critic
