@@ -353,6 +353,14 @@ def test_empty_net_arch_is_refused():
         SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[]))
 
 
+def test_net_arch_in_sacs_form_shapes_the_critic_and_an_actor_entry_is_refused():
+    model = SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=dict(qf=[24, 16])))
+    assert model.policy.net_arch == [24, 16] and model.critic.state_layers[0].out_features == 24
+    for net_arch in (dict(pi=[64], qf=[64]), dict(pi=[64]), [64, "64"], [64, 0]):
+        with pytest.raises(ValueError, match="net_arch"):
+            SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=net_arch))
+
+
 def test_env_check_accepts_the_test_envs():
     # Keep the suite honest about its own fixtures: SimpleMultiObsEnv and FakeImageEnv are valid envs.
     from stable_baselines3.common.env_checker import check_env

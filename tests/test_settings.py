@@ -33,15 +33,27 @@ def test_both_routes_may_agree():
         (dict(n_particles=16), dict(n_particles=4), "n_particles"),
         (dict(sigma_max=0.1), dict(sigma_max=0.3), "sigma_max"),
         (dict(particle_init_range=0.5), dict(particle_init_range=1.0), "particle_init_range"),
-        # Not policy settings of the user's: the argument always has a value, so policy_kwargs can only repeat it.
-        (dict(), dict(ent_coef=0.5), "ent_coef"),
-        (dict(ent_coef="auto"), dict(ent_coef=0.1), "ent_coef"),
-        (dict(), dict(particle_learning_rate=0.5), "particle_learning_rate"),
     ],
 )
 def test_disagreeing_routes_raise_naming_both(arguments, policy_kwargs, name):
     with pytest.raises(ValueError, match=rf"{name}=.* and policy_kwargs\['{name}'\]=.* disagree"):
         SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, **arguments)
+
+
+@pytest.mark.parametrize(
+    "arguments, policy_kwargs, name",
+    [
+        (dict(), dict(ent_coef=0.5), "ent_coef"),
+        (dict(ent_coef="auto"), dict(ent_coef=0.1), "ent_coef"),
+        (dict(), dict(particle_learning_rate=0.5), "particle_learning_rate"),
+    ],
+)
+def test_sap_arguments_in_policy_kwargs_are_sent_to_the_argument(arguments, policy_kwargs, name):
+    # The argument always has a value (its default where not given), so policy_kwargs can only repeat it; the error
+    # names the argument to use, not a value the caller never wrote.
+    with pytest.raises(ValueError, match=rf"policy_kwargs\['{name}'\]=.* give it as SAP\({name}=\.\.\.\)"):
+        SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, **arguments)
+    SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(ent_coef=0.5), ent_coef=0.5)
 
 
 def test_a_model_built_from_policy_kwargs_saves_and_loads(tmp_path):

@@ -52,14 +52,20 @@ def resolve_policy_settings(policy_kwargs: dict[str, Any], settings: dict[str, A
     if set(settings) != set(POLICY_SETTINGS):
         raise ValueError(f"settings must name {POLICY_SETTINGS}, got {tuple(settings)}")
     resolved = {}
-    for name, argument in {**settings, **own_arguments}.items():
+    for name, argument in own_arguments.items():
+        if name in policy_kwargs and policy_kwargs[name] != argument:
+            raise ValueError(
+                f"policy_kwargs[{name!r}]={policy_kwargs[name]!r} differs from SAP's {name} (the argument, or its default): "
+                f"{name} is an argument of SAP, so give it as SAP({name}=...) and leave it out of policy_kwargs"
+            )
+    for name, argument in settings.items():
         if name in policy_kwargs and argument is not None and policy_kwargs[name] != argument:
             raise ValueError(
                 f"{name}={argument!r} and policy_kwargs[{name!r}]={policy_kwargs[name]!r} disagree: give {name} in one place"
             )
         value = argument if argument is not None else policy_kwargs.get(name)
         resolved[name] = POLICY_SETTING_DEFAULTS.get(name) if value is None else value
-    return {name: resolved[name] for name in settings}
+    return resolved
 
 
 def _is_number(value: object) -> bool:

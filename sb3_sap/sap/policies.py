@@ -46,6 +46,23 @@ def softmax_entropy(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tens
     return -(log_probs.exp() * log_probs).sum(dim=-1)
 
 
+def critic_net_arch(net_arch: list[int] | dict[str, list[int]]) -> list[int]:
+    """
+    :param net_arch: the Q network's hidden layer sizes, as a list or in SAC's form ``dict(qf=[...])``
+    :return: them as a list
+    """
+    if isinstance(net_arch, dict):
+        if set(net_arch) != {"qf"}:
+            raise ValueError(
+                f"net_arch={net_arch!r}: SAP has no actor network, so only the Q network's layers can be given, as a "
+                "list or as dict(qf=[...])"
+            )
+        net_arch = net_arch["qf"]
+    if not all(isinstance(size, (int, np.integer)) and not isinstance(size, bool) and size > 0 for size in net_arch):
+        raise ValueError(f"net_arch must list the Q network's hidden layer sizes as positive integers, got {net_arch!r}")
+    return [int(size) for size in net_arch]
+
+
 class ActionParticlePolicy(BasePolicy):
     """
     Policy of SAP (eq. 5): ``pi(a_i | s) = softmax_i(Q(s, a_i) / alpha)`` over N Gaussian action
@@ -56,7 +73,7 @@ class ActionParticlePolicy(BasePolicy):
     :param lr_schedule: learning rate schedule of the critic
     :param net_arch: hidden layers of the Q network. Default ``[256, 256]``, SAC's; the paper's text and Table I
         describe ``[400, 300, 300]`` (the authors' code uses a 300/400 network with the action entering at the
-        second layer)
+        second layer). SAC's form ``dict(qf=[...])`` is taken too; SAP has no actor, so a ``"pi"`` entry is refused
     :param activation_fn: activation function
     :param features_extractor_class: features extractor to use
     :param features_extractor_kwargs: keyword arguments of the features extractor
@@ -86,7 +103,7 @@ class ActionParticlePolicy(BasePolicy):
         observation_space: spaces.Space,
         action_space: spaces.Box,
         lr_schedule: Schedule,
-        net_arch: list[int] | None = None,
+        net_arch: list[int] | dict[str, list[int]] | None = None,
         activation_fn: type[nn.Module] = nn.ReLU,
         features_extractor_class: type[BaseFeaturesExtractor] = FlattenExtractor,
         features_extractor_kwargs: dict[str, Any] | None = None,
@@ -113,7 +130,7 @@ class ActionParticlePolicy(BasePolicy):
             # The particles live in [-1, 1]^D, so predict() must rescale to the env's bounds.
             squash_output=True,
         )
-        self.net_arch = [256, 256] if net_arch is None else list(net_arch)
+        self.net_arch = [256, 256] if net_arch is None else critic_net_arch(net_arch)
         self.activation_fn = activation_fn
         self.n_critics = n_critics
         self.n_particles = n_particles
