@@ -361,6 +361,15 @@ def test_net_arch_in_sacs_form_shapes_the_critic_and_an_actor_entry_is_refused()
             SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=net_arch))
 
 
+def test_q1_forward_is_the_first_critics_q_as_in_sb3():
+    model = small_sap(n_critics=2)
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(5)]))
+    actions = th.rand(5, 1) * 2 - 1
+    q_values = model.critic(observations, actions)
+    th.testing.assert_close(model.critic.q1_forward(observations, actions), q_values[0])
+    assert not th.allclose(q_values[0], q_values[1])
+
+
 def test_env_check_accepts_the_test_envs():
     # Keep the suite honest about its own fixtures: SimpleMultiObsEnv and FakeImageEnv are valid envs.
     from stable_baselines3.common.env_checker import check_env

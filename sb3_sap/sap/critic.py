@@ -78,6 +78,19 @@ class ParticleCritic(BaseModel):
         """
         return tuple(self.q_actions(self.extract_features(obs, self.features_extractor), actions).unsqueeze(-1))
 
+    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        The first Q network alone, as SB3's ``ContinuousCritic.q1_forward``, for code written against SAC's and TD3's
+        critics. As there, the features are extracted without gradient.
+
+        :param obs: a batch of observations
+        :param actions: one action per observation, shape ``(B, D)``
+        :return: Q-values of shape ``(B, 1)``
+        """
+        with th.no_grad():
+            features = self.extract_features(obs, self.features_extractor)
+        return self.heads[0](self.state_layers[0](features) + self.action_layers[0](actions))
+
     def q_actions(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """
         :param features: extracted features, shape ``(B, F)``
