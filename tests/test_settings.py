@@ -74,7 +74,7 @@ def test_the_deferred_buffer_mixin_serves_any_off_policy_algorithm(tmp_path):
     model.learn(20)
     model.save(tmp_path / "sac.zip")
     loaded = DeferredSAC.load(tmp_path / "sac.zip")
-    assert loaded.replay_buffer.buffer_size == 1 and loaded.buffer_size == 3000
+    assert loaded.__dict__["_replay_buffer"].buffer_size == 1 and loaded.buffer_size == 3000
     loaded.save_replay_buffer(tmp_path / "buffer.pkl")
     assert loaded.replay_buffer.buffer_size == 3000
     loaded.set_env(make_vec_env("Pendulum-v1"))
