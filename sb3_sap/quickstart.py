@@ -1,9 +1,10 @@
 """Train SAP on one task with the package's hyperparameters and print its evaluation return.
 
-Usage: ``python -m sb3_sap.quickstart [--env Pendulum-v1] [--timesteps N] [--seed 0]``
+Usage: ``python -m sb3_sap.quickstart [--env Pendulum-v1] [--timesteps N] [--learning-starts M] [--seed 0]``
 """
 
 import argparse
+import inspect
 from typing import Any, NamedTuple
 
 from stable_baselines3.common.env_util import make_vec_env
@@ -74,12 +75,26 @@ def main(argv: list[str] | None = None) -> float:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium environment id")
     parser.add_argument("--timesteps", type=float, default=None, help="training budget (default: sap.yml's n_timesteps)")
+    parser.add_argument(
+        "--learning-starts",
+        type=int,
+        default=None,
+        help="steps before the first gradient step (default: the entry's; the benchmarks use a tenth of the budget)",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-eval-episodes", type=int, default=10)
     args = parser.parse_args(argv)
 
-    overrides = {} if args.timesteps is None else {"n_timesteps": args.timesteps}
+    overrides: dict[str, Any] = {} if args.timesteps is None else {"n_timesteps": args.timesteps}
+    if args.learning_starts is not None:
+        overrides["learning_starts"] = args.learning_starts
     params, n_timesteps = sap_hyperparams(args.env, **overrides)
+    learning_starts = params.get("learning_starts", inspect.signature(SAP).parameters["learning_starts"].default)
+    if n_timesteps <= learning_starts:
+        parser.error(
+            f"--timesteps {n_timesteps} is not above learning_starts {learning_starts}, so SAP would take no gradient "
+            "step: pass a larger --timesteps, or --learning-starts (the benchmarks use a tenth of the budget)"
+        )
     # device "auto", as SB3's own default: the quick start uses a GPU where there is one.
     mean_return, std_return = train_and_evaluate(
         args.env, params, n_timesteps, seed=args.seed, n_eval_episodes=args.n_eval_episodes, device="auto", progress_bar=True
