@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 # PyTorch, installed first so that the package's torch range pulls nothing more. Which build this is depends
 # on pip's index: on this project's machines pip finds a CPU build of 2.13.0 on local disk; from PyPI on
 # Linux x86_64 the same pin is the CUDA build (several GB). For a CPU build there, pass PyTorch's own CPU
-# wheel index: make TORCH="torch==2.13.0 --index-url <PyTorch's CPU wheel index>".
+# wheel index: make TORCH="torch==2.13.0 --index-url https://download.pytorch.org/whl/cpu".
 TORCH ?= torch==2.13.0
 
 .PHONY: venv install train test test-wheel lint docs results clean
