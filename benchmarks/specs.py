@@ -153,6 +153,8 @@ TABLES = [
     suite("held-out-ent-states-8", "suite/held-out-ent-states-8", sac_records=["suite/held-out", "reacher/held-out"]),
     # Item 4 of the suite again, for the defaults with ent_coef_states 8: the same values with fixed particles.
     suite("fixed-ent-states-8", "suite/ent-states-8-fixed", FIXED_TASKS),
+    # Beyond the suite: the default entry on Humanoid-v4 (17 action dimensions), SAC and the random policy beside it.
+    suite("humanoid", "suite/humanoid", {"Humanoid-v4": 50_000}, sac_records="suite/humanoid"),
     suite("fixed-init-0.5", "suite/refine-5-d_min-auto-init-0.5-fixed", FIXED_TASKS),
     # The held-out seeds 30 and 40 of sap.yml: the default entry, and Ant-v4's own.
     suite(
