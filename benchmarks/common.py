@@ -34,6 +34,25 @@ def machine_description() -> str:
     )
 
 
+def code_commit() -> str:
+    """:return: the commit of the code that runs, ``+changes`` after it where the code differs from it ("unknown": no git)"""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, check=True)
+        changes = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "sb3_sap", "benchmarks/*.py", "hyperparams"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return commit.stdout.strip() + ("+changes" if changes.stdout.strip() else "")
+
+
 def shown(path: Path) -> str:
     """:return: ``path`` from the repository root when it lies inside, so that committed reports hold no local paths"""
     root = Path(__file__).resolve().parents[1]

@@ -8,12 +8,18 @@ wall time, steps/s, versions, machine). A SAP variant is an algorithm folder of 
 ``python -m rl_zoo3.plots.all_plots -f <log-folder> --algos sap sap-fixed`` plots it. Finished runs are
 skipped; a crash is reported and the grid goes on. Runs go to a local process pool, or with
 ``--ray-address`` to Ray.
+
+Long runs: ``--checkpoint-freq N`` writes a checkpoint of each run every N steps into ``--checkpoint-dir`` (outside
+the checkout by default), and the run's record so far into ``<log-folder>/running/``. The same command run again
+resumes every unfinished run from its last complete checkpoint, with the same evaluations as a run never stopped;
+a finished run's checkpoints are deleted unless ``--keep-checkpoints``.
 """
 
 import argparse
 import json
 import multiprocessing
 import os
+import shutil
 import signal
 import sys
 from collections.abc import Iterator
@@ -24,12 +30,15 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
+from benchmarks.checkpoint import DEFAULT_DIRECTORY, SPEC, CheckpointOptions
 from benchmarks.common import RESULTS, command_line
 from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
 from benchmarks.training import RECORD, RunSpec, execute, file_config
 
 RECORDS = RESULTS / "records"
 CRASHES = "crashed"
+# Where a run that writes checkpoints keeps its record so far, under the log folder.
+RUNNING = "running"
 
 
 def build_grid(args: argparse.Namespace) -> list[RunSpec]:
@@ -62,6 +71,8 @@ def load_records(log_folder: Path) -> dict[tuple[str, str, int], tuple[Path, dic
     records = {}
     for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
         record = json.loads(path.read_text())
+        if record.get("status", "finished") != "finished":
+            continue  # a run's record so far (RUNNING)
         records[(record["folder"], record["env_id"], record["seed"])] = (path.parent, record)
     return records
 
@@ -79,8 +90,52 @@ class Summary:
     crashed: dict[str, str] = field(default_factory=dict)
 
 
+def run_name(spec: RunSpec) -> str:
+    return f"{spec.folder}_{spec.env_id}_seed{spec.seed}"
+
+
 def crash_path(log_folder: Path, spec: RunSpec) -> Path:
-    return log_folder / CRASHES / f"{spec.folder}_{spec.env_id}_seed{spec.seed}.json"
+    return log_folder / CRASHES / f"{run_name(spec)}.json"
+
+
+@dataclass
+class Checkpointing:
+    """
+    How a grid checkpoints its runs.
+
+    :param freq: steps between two checkpoints of a run
+    :param directory: the folder of every run's checkpoints (each run in a folder of its own)
+    :param keep: keep a finished run's checkpoints
+    """
+
+    freq: int
+    directory: Path = DEFAULT_DIRECTORY
+    keep: bool = False
+
+    def options(self, spec: RunSpec, log_folder: Path) -> CheckpointOptions | None:
+        """
+        :return: where ``spec`` writes its checkpoints and its record so far; None where the folder holds another
+            run's checkpoints (other settings or hyperparameters), which are left alone
+        """
+        if spec.algo == "random":
+            return None  # nothing trains
+        directory = self.directory / run_name(spec)
+        identity = {"spec": spec.settings(), "config": file_config(spec)}
+        found = directory / SPEC
+        if found.exists() and json.loads(found.read_text()) != identity:
+            raise ValueError(
+                f"{directory} holds checkpoints of a run with other settings or hyperparameters: move it, or pass "
+                "another --checkpoint-dir"
+            )
+        directory.mkdir(parents=True, exist_ok=True)
+        found.write_text(json.dumps(identity, indent=2) + "\n")
+        return CheckpointOptions(directory, self.freq, log_folder / RUNNING / run_name(spec))
+
+    def finish(self, spec: RunSpec, log_folder: Path) -> None:
+        """A run is saved: its record so far goes, and its checkpoints unless they are kept."""
+        shutil.rmtree(log_folder / RUNNING / run_name(spec), ignore_errors=True)
+        if not self.keep:
+            shutil.rmtree(self.directory / run_name(spec), ignore_errors=True)
 
 
 def save(log_folder: Path, result: dict[str, Any]) -> Path:
@@ -97,13 +152,16 @@ def save(log_folder: Path, result: dict[str, Any]) -> Path:
     return run_path
 
 
-def local_pool(specs: list[RunSpec], command: str, workers: int) -> Iterator[tuple[RunSpec, dict[str, Any]]]:
-    """Run ``specs`` in a process pool, yielding each result as it comes."""
+def local_pool(
+    specs: list[RunSpec], command: str, workers: int, checkpoints: dict[str, CheckpointOptions | None] | None = None
+) -> Iterator[tuple[RunSpec, dict[str, Any]]]:
+    """Run ``specs`` in a process pool, yielding each result as it comes; ``checkpoints``: each run's, by run name."""
     # spawn: a forked child would inherit torch's thread pool and the parent's state.
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=min(workers, len(specs)), mp_context=context)
     try:
-        futures = {pool.submit(execute, spec, command): spec for spec in specs}
+        checkpoints = checkpoints or {}
+        futures = {pool.submit(execute, spec, command, checkpoints.get(run_name(spec))): spec for spec in specs}
         for future in as_completed(futures):
             try:
                 yield futures[future], future.result()
@@ -153,7 +211,12 @@ def ray_tasks(specs: list[RunSpec], command: str, address: str, workers: int) ->
 
 
 def run_grid(
-    specs: list[RunSpec], log_folder: Path, ray_address: str | None = None, workers: int | None = None, command: str = ""
+    specs: list[RunSpec],
+    log_folder: Path,
+    ray_address: str | None = None,
+    workers: int | None = None,
+    command: str = "",
+    checkpointing: Checkpointing | None = None,
 ) -> Summary:
     """
     Run the specs that have no finished record yet, and write each record as it comes.
@@ -163,8 +226,11 @@ def run_grid(
     :param ray_address: ``auto``, a cluster's address or ``local`` for Ray; None for the local process pool
     :param workers: runs side by side (default: one per CPU)
     :param command: the command line, for the records
+    :param checkpointing: write checkpoints, and resume each run from its newest (local process pool only)
     :return: what happened to each run
     """
+    if checkpointing is not None and ray_address is not None:
+        raise ValueError("checkpoints are written on this machine: --checkpoint-freq cannot be combined with --ray-address")
     summary = Summary()
     records = load_records(log_folder)
     todo = []
@@ -189,12 +255,18 @@ def run_grid(
     if not todo:
         return summary
     workers = workers or os.cpu_count() or 1
-    results = local_pool(todo, command, workers) if ray_address is None else ray_tasks(todo, command, ray_address, workers)
+    if ray_address is None:
+        checkpoints = {run_name(spec): checkpointing.options(spec, log_folder) for spec in todo} if checkpointing else {}
+        results = local_pool(todo, command, workers, checkpoints)
+    else:
+        results = ray_tasks(todo, command, ray_address, workers)
     with tqdm(total=len(todo), desc="runs", unit="run") as bar:
         for spec, result in results:
             name = f"{spec.folder} {spec.env_id} seed {spec.seed}"
             if result["status"] == "finished":
                 path = save(log_folder, result)
+                if checkpointing is not None:
+                    checkpointing.finish(spec, log_folder)
                 summary.finished.append(spec)
                 bar.write(f"finished {name}: {path}, final return {result['record']['final_return']}")
             else:
@@ -235,6 +307,13 @@ def parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--ray-address", default=None, help="'auto', a cluster address, or 'local' for a private instance")
     parser.add_argument("--workers", type=int, default=None, help="runs side by side (default: one per CPU)")
+    parser.add_argument(
+        "--checkpoint-freq", type=positive, default=None, help="steps between checkpoints of a run (default: none)"
+    )
+    parser.add_argument(
+        "--checkpoint-dir", type=Path, default=DEFAULT_DIRECTORY, help=f"where checkpoints go (default: {DEFAULT_DIRECTORY})"
+    )
+    parser.add_argument("--keep-checkpoints", action="store_true", help="keep a finished run's checkpoints")
     return parser
 
 
@@ -248,7 +327,10 @@ def main(argv: list[str] | None = None) -> Summary:
     # SIGTERM (a job scheduler's stop, ``kill``) unwinds like Ctrl-C, so that the pool stops its runs.
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
-        summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line())
+        checkpointing = None
+        if args.checkpoint_freq is not None:
+            checkpointing = Checkpointing(args.checkpoint_freq, args.checkpoint_dir, args.keep_checkpoints)
+        summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line(), checkpointing)
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(

@@ -24,6 +24,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -31,7 +32,8 @@ from stable_baselines3.common.logger import configure
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.utils import set_random_seed
 
-from benchmarks.common import machine_description
+from benchmarks.checkpoint import CheckpointOptions, RunCheckpoint, latest, npz_bytes, replace_bytes, restore
+from benchmarks.common import code_commit, machine_description
 from benchmarks.protocol import warm_up_cap
 
 RECORD = "record.json"
@@ -127,6 +129,9 @@ def experiment_manager_class() -> type:
                     # one instance, which mypy rightly flags.
                     callback._on_step = self._timed(callback._on_step)  # type: ignore[method-assign]
 
+        def learn(self, model: BaseAlgorithm) -> None:
+            zoo_learn(self, model)
+
         def _timed(self, on_step: Any) -> Any:
             def timed_on_step() -> bool:
                 start = time.perf_counter()
@@ -137,6 +142,23 @@ def experiment_manager_class() -> type:
             return timed_on_step
 
     return Manager
+
+
+def zoo_learn(manager: Any, model: BaseAlgorithm) -> None:
+    """rl-zoo3's ``ExperimentManager.learn``; a model resumed from a checkpoint goes on to ``n_timesteps``."""
+    kwargs: dict[str, Any] = {"log_interval": manager.log_interval} if manager.log_interval > -1 else {}
+    if manager.callbacks:
+        kwargs["callback"] = manager.callbacks
+    try:
+        resumed = model.num_timesteps > 0
+        model.learn(manager.n_timesteps - model.num_timesteps, reset_num_timesteps=not resumed, **kwargs)
+    except KeyboardInterrupt:
+        pass  # as rl-zoo3's: zoo_run reports a run cut short
+    finally:
+        if manager.callbacks:
+            manager.callbacks[0].on_training_end()
+        assert model.env is not None
+        model.env.close()
 
 
 def count_parameters(model: Any) -> dict[str, int]:
@@ -207,34 +229,75 @@ def zoo_manager(spec: RunSpec, folder: Path) -> Any:
     )
 
 
-def zoo_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
+def zoo_run(spec: RunSpec, folder: Path, checkpoint: CheckpointOptions | None = None) -> tuple[Path, dict[str, Any]]:
     """
     Train and evaluate with rl-zoo3's ExperimentManager, as ``python -m rl_zoo3.train`` does.
 
     :param spec: the run
     :param folder: the log folder of this run alone
+    :param checkpoint: where and how often to write checkpoints; the run resumes from the newest one there
     :return: the run's folder and what its record says beyond the spec
     """
+    start = time.perf_counter()
     set_random_seed(spec.seed)
     manager = zoo_manager(spec, folder)
     model, saved_hyperparams = manager.setup_experiment()
     model.set_logger(configure(manager.save_path, ["csv"]))
     parameters = count_parameters(model)
-    start = time.perf_counter()
+    config = json.loads(json.dumps(saved_hyperparams, default=str))
+    # What earlier parts of a resumed run took: learning (evaluations and checkpoints included), evaluating, writing
+    # checkpoints, and the processes' wall time.
+    before = {"learn_seconds": 0.0, "eval_seconds": 0.0, "checkpoint_seconds": 0.0, "wall_seconds": 0.0, "resumes": 0}
+    written: RunCheckpoint | None = None
+    if checkpoint is not None:
+        found = latest(checkpoint.directory)
+        if found is not None:
+            model, before = restore(found, model, manager.callbacks)
+            before["resumes"] += 1
+            manager.eval_seconds = before["eval_seconds"]
+            for callback in manager.callbacks:
+                if isinstance(callback, EvalCallback) and callback.log_path and callback.evaluations_timesteps:
+                    replace_bytes(Path(f"{callback.log_path}.npz"), npz_bytes(callback))
+        written = RunCheckpoint(checkpoint, list(manager.callbacks), extra=lambda: so_far(), record=lambda: progress())
+        manager.callbacks.append(written)
+
+    def so_far() -> dict[str, Any]:
+        now = time.perf_counter()
+        return {
+            "learn_seconds": before["learn_seconds"] + now - learn_start,
+            "eval_seconds": manager.eval_seconds,
+            "checkpoint_seconds": before["checkpoint_seconds"] + (written.seconds if written is not None else 0.0),
+            "wall_seconds": before["wall_seconds"] + now - start,
+            "resumes": before["resumes"],
+        }
+
+    def progress() -> dict[str, Any]:
+        return {
+            "status": "running",
+            **spec.settings(),
+            "timesteps": int(model.num_timesteps),
+            "n_timesteps": int(manager.n_timesteps),
+            "config": config,
+            **so_far(),
+            "commit": code_commit(),
+            "machine": machine_description(),
+            "updated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+
+    learn_start = time.perf_counter()
     manager.learn(model)
-    learn_seconds = time.perf_counter() - start
     if model.num_timesteps < manager.n_timesteps:
         # rl-zoo3 stops quietly on KeyboardInterrupt; a run cut short is not a finished run.
         raise RuntimeError(f"training stopped at {model.num_timesteps} of {manager.n_timesteps} steps")
     evaluate_at_end(manager.callbacks, model)
-    train_seconds = learn_seconds - manager.eval_seconds
+    measured = so_far()
+    train_seconds = measured["learn_seconds"] - measured["eval_seconds"] - measured["checkpoint_seconds"]
     return Path(manager.save_path), {
         "n_timesteps": int(manager.n_timesteps),
         "budget_rule": manager.budget_rule,
-        "config": json.loads(json.dumps(saved_hyperparams, default=str)),
+        "config": config,
         "parameters": parameters,
-        "learn_seconds": learn_seconds,
-        "eval_seconds": manager.eval_seconds,
+        **measured,
         "steps_per_second": model.num_timesteps / train_seconds,
     }
 
@@ -293,12 +356,13 @@ def random_run(spec: RunSpec, folder: Path) -> tuple[Path, dict[str, Any]]:
     return save_path, {"n_timesteps": 0, "budget_rule": {}, "config": {}, "parameters": {}, "eval_seconds": seconds}
 
 
-def execute(spec: RunSpec, command: str) -> dict[str, Any]:
+def execute(spec: RunSpec, command: str, checkpoint: CheckpointOptions | None = None) -> dict[str, Any]:
     """
     Run one spec in a temporary folder, catching its failure.
 
     :param spec: the run
     :param command: the command that started the grid, for the record
+    :param checkpoint: where and how often to write checkpoints, from which the run resumes (None: none)
     :return: ``status`` (``finished`` or ``crashed``), ``record`` (the JSON record), ``files`` (relative path
         to bytes, the record included) or ``error`` and ``log_tail``
     """
@@ -308,8 +372,10 @@ def execute(spec: RunSpec, command: str) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as tmp:
         try:
             with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-                run = random_run if spec.algo == "random" else zoo_run
-                save_path, measured = run(spec, Path(tmp))
+                if spec.algo == "random":
+                    save_path, measured = random_run(spec, Path(tmp))
+                else:
+                    save_path, measured = zoo_run(spec, Path(tmp), checkpoint)
             if final_return(save_path) is None:
                 raise RuntimeError(f"the run made no evaluation (eval_freq {spec.eval_freq}): it has no final return")
         except Exception:
@@ -317,10 +383,11 @@ def execute(spec: RunSpec, command: str) -> dict[str, Any]:
         record = {
             "status": "finished",
             **spec.settings(),
-            **measured,
             "wall_seconds": time.perf_counter() - start,
+            **measured,
             "final_return": final_return(save_path),
             "command": command,
+            "commit": code_commit(),
             "machine": machine_description(),
             "host": platform.node(),
             "versions": versions(),
