@@ -132,7 +132,8 @@ def monitors(venv: VecEnv) -> list[Monitor]:
 
 
 def csv_formats(model: Any) -> list[CSVOutputFormat]:
-    return [output for output in model.logger.output_formats if isinstance(output, CSVOutputFormat)]
+    logger = getattr(model, "_logger", None)
+    return [output for output in logger.output_formats if isinstance(output, CSVOutputFormat)] if logger else []
 
 
 def rewrite(handle: Any, text: str) -> None:
@@ -233,10 +234,11 @@ def restore(checkpoint: Path, model: Any, callbacks: list[BaseCallback]) -> tupl
     """
     with open(checkpoint / STATE, "rb") as file:
         state = pickle.load(file)
-    env, logger = model.get_env(), model.logger
+    env, logger = model.get_env(), getattr(model, "_logger", None)
     restored = type(model).load(checkpoint / MODEL, env=env, device=model.device)
     restored.load_replay_buffer(checkpoint / BUFFER)
-    restored.set_logger(logger)
+    if logger is not None:
+        restored.set_logger(logger)
     for key, value in state["model"].items():
         setattr(restored, key, value)
     restore_env_state(env, state["train_env"])

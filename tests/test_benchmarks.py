@@ -511,3 +511,109 @@ def test_every_table_spec_names_a_kind_and_its_options():
     for spec in specs.TABLES:
         if spec.kind != "benchmark":
             inspect.signature(getattr(tables, spec.kind)).bind(**spec.options)
+
+
+# --- checkpoints: a run stopped at any moment resumes as if it had never stopped ------------------------------------
+
+
+class Stopped(Exception):
+    """Stands for a kill right after a checkpoint was written."""
+
+
+def evaluations(result: dict) -> tuple[np.ndarray, np.ndarray]:
+    data = np.load(io.BytesIO(result["files"]["evaluations.npz"]))
+    return data["timesteps"], data["results"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "env_id, budget, freq",
+    # Pendulum's episodes are 200 steps and HalfCheetah's 1,000: each checkpoint falls inside an episode.
+    [("Pendulum-v1", 1500, 500), ("HalfCheetah-v4", 1500, 700)],
+)
+def test_a_stopped_run_resumes_with_the_evaluations_of_a_run_never_stopped(env_id, budget, freq, tmp_path, monkeypatch):
+    from benchmarks import checkpoint, training
+
+    spec = RunSpec("sap", env_id, seed=3, budget=budget, eval_freq=freq, eval_episodes=2)
+    unbroken = training.execute(spec, "pytest")
+    assert unbroken["status"] == "finished", unbroken.get("error")
+
+    options = checkpoint.CheckpointOptions(tmp_path / "checkpoints", freq, tmp_path / "running")
+    write = checkpoint.write_checkpoint
+
+    def write_then_stop(*args, **kwargs):
+        write(*args, **kwargs)
+        raise Stopped
+
+    monkeypatch.setattr(checkpoint, "write_checkpoint", write_then_stop)
+    stopped = training.execute(spec, "pytest", options)
+    assert stopped["status"] == "crashed" and "Stopped" in stopped["error"]
+    assert checkpoint.latest(options.directory).name == f"step-{freq:09d}"
+    monkeypatch.setattr(checkpoint, "write_checkpoint", write)
+    resumed = training.execute(spec, "pytest", options)
+    assert resumed["status"] == "finished", resumed.get("error")
+    assert resumed["record"]["resumes"] == 1
+
+    for expected, actual in zip(evaluations(unbroken), evaluations(resumed), strict=True):
+        np.testing.assert_array_equal(actual, expected)
+    # The run's files go on where the checkpoint left them: the same episodes, the same rows of SB3's log.
+    monitor = next(name for name in unbroken["files"] if name.endswith("monitor.csv"))
+    episodes = [line.split(",")[:2] for line in unbroken["files"][monitor].decode().splitlines()[1:]]
+    assert [line.split(",")[:2] for line in resumed["files"][monitor].decode().splitlines()[1:]] == episodes
+    assert len(resumed["files"]["progress.csv"].splitlines()) == len(unbroken["files"]["progress.csv"].splitlines())
+    # The record so far, as the checkpoint after the resume wrote it.
+    progress = json.loads((options.progress_folder / "record.json").read_text())
+    assert progress["status"] == "running" and progress["timesteps"] == 2 * freq
+    assert np.load(options.progress_folder / "evaluations.npz")["timesteps"].tolist() == [freq, 2 * freq]
+
+
+def test_a_checkpoint_cut_short_leaves_the_previous_one(tmp_path, monkeypatch):
+    from benchmarks import checkpoint
+    from sb3_sap import SAP
+
+    model = SAP("MlpPolicy", ENV, learning_starts=20, batch_size=8, policy_kwargs=dict(net_arch=[8]), seed=0)
+    model.learn(30)
+    first = checkpoint.write_checkpoint(tmp_path, model, [], {"learn_seconds": 1.0})
+    model.learn(10, reset_num_timesteps=False)
+
+    def killed(*args, **kwargs):
+        raise Stopped
+
+    monkeypatch.setattr(checkpoint.pickle, "dump", killed)
+    with pytest.raises(Stopped):
+        checkpoint.write_checkpoint(tmp_path, model, [], {})
+    assert (tmp_path / "step-000000040.tmp").is_dir(), "the cut checkpoint is left half-written"
+    assert checkpoint.latest(tmp_path) == first
+    monkeypatch.undo()
+    restored, extra = checkpoint.restore(first, SAP("MlpPolicy", ENV, policy_kwargs=dict(net_arch=[8])), [])
+    assert restored.num_timesteps == 30 and extra == {"learn_seconds": 1.0}
+    assert restored.replay_buffer.size() == 30
+    # The next complete checkpoint replaces the older one and the half-written one is written anew.
+    second = checkpoint.write_checkpoint(tmp_path, model, [], {})
+    assert checkpoint.checkpoints(tmp_path) == [second]
+
+
+def test_a_grid_with_checkpoints_cleans_up_a_finished_run(tmp_path):
+    args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--eval-freq", "100"])
+    specs = run.build_grid(args)
+    checkpointing = run.Checkpointing(100, tmp_path / "checkpoints")
+    summary = run.run_grid(specs, tmp_path / "logs", workers=1, checkpointing=checkpointing)
+    assert len(summary.finished) == 1
+    record = json.loads(next((tmp_path / "logs").glob("sap/*/record.json")).read_text())
+    assert record["status"] == "finished" and record["commit"]
+    assert not (tmp_path / "logs" / run.RUNNING).exists() or not any((tmp_path / "logs" / run.RUNNING).iterdir())
+    assert not (tmp_path / "checkpoints" / run.run_name(specs[0])).exists()
+
+
+def test_checkpoints_of_another_run_are_refused(tmp_path):
+    spec = RunSpec("sap", ENV, seed=0, budget=200, eval_freq=100, eval_episodes=2)
+    checkpointing = run.Checkpointing(100, tmp_path)
+    assert checkpointing.options(spec, tmp_path / "logs") is not None
+    other = replace(spec, hyperparams={"n_particles": 4})
+    with pytest.raises(ValueError, match="other settings"):
+        checkpointing.options(other, tmp_path / "logs")
+
+
+def test_checkpoints_are_refused_with_ray(tmp_path):
+    with pytest.raises(ValueError, match="--ray-address"):
+        run.run_grid([], tmp_path, ray_address="local", checkpointing=run.Checkpointing(100, tmp_path))

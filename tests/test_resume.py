@@ -352,3 +352,61 @@ def test_each_fig2_variant_stays_finite_over_a_long_run(particle_update, resampl
     model.learn(8_000)
     assert_sane(model)
     assert model.particles.stds.min() >= 0 and model.particles.stds.max() <= model.sigma_max
+
+
+class PointMass(gym.Env):
+    """A 1-D point mass pushed towards 0 from the same start every episode: its resets draw nothing."""
+
+    observation_space = gym.spaces.Box(-10.0, 10.0, (2,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.state = np.array([1.0, 0.0])
+        return self.state.astype(np.float32), {}
+
+    def step(self, action):
+        position, velocity = self.state
+        velocity = 0.9 * velocity + 0.1 * float(np.clip(action[0], -1, 1))
+        self.state = np.array([position + 0.1 * velocity, velocity])
+        return self.state.astype(np.float32), -(position**2), False, False, {}
+
+
+def test_save_load_and_learn_on_continue_the_run_as_the_same_model_would(tmp_path):
+    # learn(k), then save, save_replay_buffer, SAP.load, load_replay_buffer and learn(rest, reset_num_timesteps=False)
+    # against the same model going on in memory: the same parameters at the end, alpha, particles and their optimizers,
+    # the learning rate schedule (linear over the run) and _n_updates included. k ends an episode, and the RNGs are
+    # put back after the load, which draws as it builds the networks: what SB3's save does not hold.
+    def env():
+        return gym.wrappers.TimeLimit(PointMass(), max_episode_steps=50)
+
+    settings = {**SMALL, "learning_rate": lambda progress: 1e-3 * progress, "particle_update_interval": 7}
+    model = SAP("MlpPolicy", env(), **{**settings, "seed": 0})
+    model.learn(150)
+    model.save(tmp_path / "sap.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    rng = th.get_rng_state(), np.random.get_state()
+    model.learn(100, reset_num_timesteps=False)
+
+    resumed = SAP.load(tmp_path / "sap.zip", env=env())
+    resumed.load_replay_buffer(tmp_path / "buffer.pkl")
+    th.set_rng_state(rng[0])
+    np.random.set_state(rng[1])
+    resumed.learn(100, reset_num_timesteps=False)
+
+    assert resumed.num_timesteps == model.num_timesteps == 250
+    assert resumed._n_updates == model._n_updates == 200
+    assert resumed._current_progress_remaining == model._current_progress_remaining
+    assert resumed.logger.name_to_value["train/learning_rate"] == model.logger.name_to_value["train/learning_rate"]
+    for name, expected in model.policy.state_dict().items():
+        th.testing.assert_close(resumed.policy.state_dict()[name], expected, rtol=0, atol=0, msg=name)
+    for optimizer in ("critic", "particles"):
+        expected = getattr(model, optimizer).optimizer.state_dict()["state"]
+        actual = getattr(resumed, optimizer).optimizer.state_dict()["state"]
+        for key in expected:
+            for name in expected[key]:
+                th.testing.assert_close(actual[key][name], expected[key][name], rtol=0, atol=0)
+    assert (
+        resumed.ent_coef_optimizer.state_dict()["state"][0]["step"]
+        == model.ent_coef_optimizer.state_dict()["state"][0]["step"]
+    )

@@ -131,6 +131,7 @@ class LearnedEntCoefMixin:
         clamped = self.log_ent_coef.clamp(math.log(low), math.log(high))
         moved = clamped.ne(self.log_ent_coef).any()
         self.log_ent_coef.copy_(clamped)
+        self.policy.log_ent_coef_tensor.copy_(clamped.squeeze(0))
         self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
         return moved
 
@@ -204,11 +205,12 @@ class LearnedEntCoefMixin:
 
     @th.no_grad()
     def _sync_ent_coef(self) -> None:
-        """After new weights: a fixed alpha is put back in the policy; a learned one's log follows the policy's alpha."""
+        """After new weights: a fixed alpha is put back in the policy; a learned one goes on from the policy's log alpha."""
         if self.log_ent_coef is None:
             self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
+            self.policy.log_ent_coef_tensor.fill_(math.log(self.initial_ent_coef))
         else:
-            self.log_ent_coef.copy_(self.policy.ent_coef_tensor.log().view_as(self.log_ent_coef))
+            self.log_ent_coef.copy_(self.policy.log_ent_coef_tensor.view_as(self.log_ent_coef))
             self._apply_log_ent_coef()
         if self._entropy_evaluator is not None:
             self._entropy_evaluator.sync()

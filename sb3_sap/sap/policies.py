@@ -1,6 +1,7 @@
 """The SAP policy: a softmax over the Q-values of a learnable set of action particles."""
 
 import inspect
+import math
 from typing import Any, cast
 
 import numpy as np
@@ -166,8 +167,10 @@ class ActionParticlePolicy(BasePolicy):
             # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
             **self.optimizer_kwargs,  # type: ignore[call-arg]
         )
-        # A buffer, so that alpha travels with the weights (save, load, get_parameters).
+        # Buffers, so that alpha travels with the weights (save, load, get_parameters). A learned alpha is the exp of
+        # its log, which is learned: the log travels too, as exp and log do not undo each other to the bit.
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
+        self.register_buffer("log_ent_coef_tensor", th.tensor(math.log(float(self.ent_coef))))
         # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
         self.q_evaluator = ParticleQEvaluator(self.critic)
         # One state acts on a CPU on numpy views of the critic's weights (cpu_acting).

@@ -3,6 +3,7 @@
 import io
 import math
 import pathlib
+import weakref
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -337,6 +338,21 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         self._particle_diagnostics: dict[str, th.Tensor] = {}
         self._setup_target_evaluation()
         self._setup_ent_coef()
+        # Whatever loads the policy's weights (set_parameters, SAP.load, policy.load_state_dict), alpha and the
+        # evaluators' copies follow them. A weak reference: the policy does not keep the algorithm alive.
+        algorithm = weakref.ref(self)
+
+        def after_load(module: th.nn.Module, incompatible_keys: Any) -> None:
+            model = algorithm()
+            if model is not None:
+                model._after_policy_load()
+
+        self.policy.register_load_state_dict_post_hook(after_load)
+
+    def _after_policy_load(self) -> None:
+        """New weights in the policy: log alpha goes on from the policy's (a fixed alpha stays), the evaluators re-copy."""
+        self._sync_ent_coef()
+        self.target_evaluator.sync()
 
     def _check_hyperparameters(self) -> None:
         check_hyperparameters(
@@ -569,10 +585,8 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
             params = dict(load_path_or_dict)
         else:
             _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
-        params = self._ent_coef_params(params)
-        super().set_parameters(params, exact_match=exact_match, device=device)
-        self._sync_ent_coef()
-        self.target_evaluator.sync()
+        # Loading the policy's weights brings alpha and the evaluators along (_after_policy_load).
+        super().set_parameters(self._ent_coef_params(params), exact_match=exact_match, device=device)
 
     def learn(
         self: SelfSAP,
