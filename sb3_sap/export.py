@@ -11,7 +11,8 @@ from pathlib import Path
 
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.preprocessing import preprocess_obs
+from stable_baselines3.common.preprocessing import is_image_space, preprocess_obs
+from stable_baselines3.common.vec_env import VecTransposeImage, is_vecenv_wrapped
 from torch import nn
 
 from sb3_sap.sap.policies import ActionParticlePolicy
@@ -27,9 +28,11 @@ class DeterministicParticleActor(nn.Module):
     (``ParticleCritic.mean_q_and_gradient``), so it needs a ReLU critic.
 
     :param policy: the policy to freeze (``model.policy``)
+    :param channels_last: take images as ``(B, H, W, C)``, the layout of an environment whose images SB3 transposes
+        for its networks (``VecTransposeImage``), instead of the policy's own ``(B, C, H, W)``
     """
 
-    def __init__(self, policy: ActionParticlePolicy) -> None:
+    def __init__(self, policy: ActionParticlePolicy, channels_last: bool = False) -> None:
         super().__init__()
         if not isinstance(policy.observation_space, spaces.Box):
             raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
@@ -45,6 +48,7 @@ class DeterministicParticleActor(nn.Module):
         action_space = policy.action_space
         assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"
         self.observation_space = policy.observation_space
+        self.channels_last = channels_last
         self.normalize_images = critic.normalize_images
         self.features_extractor = critic.features_extractor
         self.state_layers = critic.state_layers
@@ -67,9 +71,12 @@ class DeterministicParticleActor(nn.Module):
 
     def forward(self, observation: th.Tensor) -> th.Tensor:
         """
-        :param observation: a batch of observations, shape ``(B, *obs_shape)``
+        :param observation: a batch of observations, shape ``(B, *obs_shape)``, or ``(B, H, W, C)`` images with
+            ``channels_last``
         :return: deterministic actions in the env's bounds, shape ``(B, *action_shape)``
         """
+        if self.channels_last:
+            observation = observation.permute(0, 3, 1, 2)
         features = self.features_extractor(preprocess_obs(observation, self.observation_space, self.normalize_images))
         q_values = th.zeros(features.shape[0], self.means.shape[0], device=features.device)
         for index, (state_layer, head) in enumerate(zip(self.state_layers, self.heads)):  # noqa: B905 (TorchScript)
@@ -80,29 +87,60 @@ class DeterministicParticleActor(nn.Module):
         if self.refine_steps > 0:
             q_and_gradient = self.critic.mean_q_and_gradient(features)
             actions = refine_actions(q_and_gradient, actions, self.refine_steps, self.refine_step_size)
-        return (self.low + 0.5 * (actions + 1.0) * (self.high - self.low)).reshape((-1, *self.action_shape))
+        # Clamped: a mean on the box's surface maps to the bound itself, which the product alone can round past.
+        unscaled = th.minimum(th.maximum(self.low + 0.5 * (actions + 1.0) * (self.high - self.low), self.low), self.high)
+        return unscaled.reshape((-1, *self.action_shape))
 
 
-def _actor(model: SAP | ActionParticlePolicy) -> DeterministicParticleActor:
+def _actor(model: SAP | ActionParticlePolicy, channels_last: bool | None) -> DeterministicParticleActor:
     policy = model.policy if isinstance(model, SAP) else model
-    return DeterministicParticleActor(policy).eval()
+    space = policy.observation_space
+    if not (isinstance(space, spaces.Box) and is_image_space(space, check_channels=False)):
+        if channels_last:
+            raise ValueError(f"channels_last=True is for image observations, got observation_space={space}")
+        return DeterministicParticleActor(policy).eval()
+    if channels_last is None:
+        env = model.get_env() if isinstance(model, SAP) else None
+        if env is None:
+            channels, height, width = space.shape
+            raise ValueError(
+                f"export of an image policy needs channels_last: its networks take {space.shape} images (channels first), "
+                f"which SB3 transposes from an environment's ({height}, {width}, {channels}) ones. Pass channels_last=True "
+                f"for an environment that gives ({height}, {width}, {channels}) images, False for one that gives "
+                f"{space.shape}, or export a model that has its environment"
+            )
+        channels_last = is_vecenv_wrapped(env, VecTransposeImage)
+    return DeterministicParticleActor(policy, channels_last=channels_last).eval()
 
 
 def _example(actor: DeterministicParticleActor, batch: int = 2) -> th.Tensor:
-    return th.as_tensor(actor.observation_space.sample()[None].repeat(batch, axis=0), dtype=th.float32)
+    space = actor.observation_space
+    sample = space.sample()[None].repeat(batch, axis=0)
+    if actor.channels_last:
+        sample = sample.transpose(0, 2, 3, 1)
+    # Images in their own dtype (uint8), as the environment gives them; other observations as float32.
+    image = isinstance(space, spaces.Box) and is_image_space(space, check_channels=False)
+    return th.as_tensor(sample, dtype=th.as_tensor(sample).dtype if image else th.float32)
 
 
-def export_onnx(model: SAP | ActionParticlePolicy, path: str | Path, opset_version: int = 18) -> Path:
+def export_onnx(
+    model: SAP | ActionParticlePolicy, path: str | Path, opset_version: int = 18, channels_last: bool | None = None
+) -> Path:
     """
-    Write the deterministic policy as an ONNX graph: input ``observation`` ``(batch, *obs_shape)`` float32,
-    output ``action`` ``(batch, *action_shape)``, with a dynamic batch size. Needs the ``export`` extra (onnx, onnxscript).
+    Write the deterministic policy as an ONNX graph: input ``observation`` ``(batch, *obs_shape)`` (float32, or the
+    images' own dtype, uint8), output ``action`` ``(batch, *action_shape)``, with a dynamic batch size. Needs the
+    ``export`` extra (onnx, onnxscript).
 
     :param model: a trained SAP model, or its policy
     :param path: where to write the ``.onnx`` file
     :param opset_version: ONNX opset
+    :param channels_last: for image observations, whether the graph takes ``(batch, H, W, C)`` images, as an
+        environment gives them when SB3 transposes them for its networks, or the policy's ``(batch, C, H, W)``.
+        ``None``: the layout of the model's environment; a model without one (a policy, a model loaded without env)
+        must say
     :return: the path written
     """
-    actor = _actor(model)
+    actor = _actor(model, channels_last)
     path = Path(path)
     batch = th.export.Dim("batch", min=1)
     program = th.onnx.export(
@@ -121,15 +159,17 @@ def export_onnx(model: SAP | ActionParticlePolicy, path: str | Path, opset_versi
     return path
 
 
-def export_torchscript(model: SAP | ActionParticlePolicy, path: str | Path) -> Path:
+def export_torchscript(model: SAP | ActionParticlePolicy, path: str | Path, channels_last: bool | None = None) -> Path:
     """
-    Write the deterministic policy as a TorchScript file, loadable with ``torch.jit.load`` alone.
+    Write the deterministic policy as a TorchScript file, loadable with ``torch.jit.load`` alone. It takes what
+    :func:`export_onnx`'s graph takes.
 
     :param model: a trained SAP model, or its policy
     :param path: where to write the ``.pt`` file
+    :param channels_last: for image observations, as in :func:`export_onnx`
     :return: the path written
     """
-    actor = _actor(model)
+    actor = _actor(model, channels_last)
     path = Path(path)
     with th.no_grad():
         scripted = th.jit.trace(actor, (_example(actor),), check_trace=False)

@@ -1,10 +1,13 @@
 """Checks of SAP's arguments: each bad value raises a ValueError that names the parameter."""
 
+import math
+from collections.abc import Callable
 from typing import Any, cast
 
 import numpy as np
 from gymnasium import spaces
 
+from sb3_sap.sap.ent_coef import ENT_COEF_BOUNDS
 from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS, POLICY_SETTINGS
 from sb3_sap.sap.precision import TARGET_PRECISIONS
 
@@ -17,9 +20,10 @@ ENT_COEF_ENTROPIES = ("acting", "target", "visited")
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     """
-    :param ent_coef: a float > 0, ``"auto"`` or ``"auto_<initial value>"``
+    :param ent_coef: a float in ``ENT_COEF_BOUNDS``, ``"auto"`` or ``"auto_<initial value>"``
     :return: the (initial) value of alpha, and whether it is learned
     """
+    low, high = ENT_COEF_BOUNDS
     if isinstance(ent_coef, str):
         if ent_coef == "auto":
             return 1.0, True
@@ -27,12 +31,13 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
             try:
                 initial_value = float(ent_coef[len("auto_") :])
             except ValueError:
-                initial_value = -1.0
-            if initial_value > 0:
+                initial_value = math.nan
+            if low <= initial_value <= high:
                 return initial_value, True
-        raise ValueError(f"ent_coef must be a float > 0, 'auto' or 'auto_<float > 0>', got {ent_coef!r}")
-    if isinstance(ent_coef, bool) or not ent_coef > 0:
-        raise ValueError(f"ent_coef (alpha) must be a float > 0, got {ent_coef!r}")
+        raise ValueError(f"ent_coef must be a float in [{low:g}, {high:g}], 'auto' or 'auto_<such a float>', got {ent_coef!r}")
+    # Outside the range that a learned alpha is kept in, Q / alpha or the soft value leave float32's range.
+    if not _is_number(ent_coef) or not low <= ent_coef <= high:
+        raise ValueError(f"ent_coef (alpha) must be a float in [{low:g}, {high:g}] (ENT_COEF_BOUNDS), got {ent_coef!r}")
     return float(ent_coef), False
 
 
@@ -72,70 +77,87 @@ def _is_number(value: object) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
 
 
+def _is_finite(value: object) -> bool:
+    return _is_number(value) and math.isfinite(cast(float, value))
+
+
 def _is_whole_number(value: object) -> bool:
     return _is_number(value) and float(cast(float, value)) == int(cast(float, value))
 
 
-def check_hyperparameters(
-    warmup_steps: int | None,
-    warmup_actions: str,
-    n_particles: int,
-    target_entropy: float | str,
-    ent_coef: float | str,
-    ent_coef_entropy: str,
-    ent_coef_states: int,
-    d_min: float | str,
-    sigma_max: float,
-    particle_update_interval: int,
-    particle_update: str,
-    resampling: str,
-    n_critics: int,
-    refine_steps: int,
-    refine_step_size: float,
-    particle_init_range: float,
-    target_precision: str,
-    target_subset: int | None,
-    compile_target: bool,
-) -> None:
-    """Raise a ValueError that names the parameter for each value SAP cannot run with."""
-    for name, value in (
-        ("n_particles", n_particles),
-        ("particle_update_interval", particle_update_interval),
-        ("n_critics", n_critics),
-        ("ent_coef_states", ent_coef_states),
-    ):
-        if not _is_whole_number(value) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-    if warmup_steps is not None and (not _is_whole_number(warmup_steps) or warmup_steps < 0):
-        raise ValueError(f"warmup_steps must be None or an integer >= 0, got {warmup_steps!r}")
-    if not _is_whole_number(refine_steps) or refine_steps < 0:
-        raise ValueError(f"refine_steps must be an integer >= 0, got {refine_steps!r}")
-    if not _is_number(refine_step_size) or not refine_step_size > 0:
-        raise ValueError(f"refine_step_size must be > 0, got {refine_step_size!r}")
-    if not (target_entropy == "auto" or _is_number(target_entropy)):
-        raise ValueError(f"target_entropy must be 'auto' or a float, got {target_entropy!r}")
-    if not (d_min == "auto" or (_is_number(d_min) and cast(float, d_min) >= 0)):
-        raise ValueError(f"d_min must be a float >= 0 or 'auto', got {d_min!r}")
-    if not _is_number(particle_init_range) or not 0 < particle_init_range <= 1:
-        raise ValueError(f"particle_init_range must lie in (0, 1], got {particle_init_range!r}")
-    if not _is_number(sigma_max) or not sigma_max > 0:
-        raise ValueError(f"sigma_max must be > 0, got {sigma_max!r}")
-    for name, mode, modes in (
-        ("warmup_actions", warmup_actions, WARMUP_ACTIONS),
-        ("ent_coef_entropy", ent_coef_entropy, ENT_COEF_ENTROPIES),
-        ("particle_update", particle_update, PARTICLE_UPDATE_MODES),
-        ("resampling", resampling, RESAMPLING_MODES),
-        ("target_precision", target_precision, TARGET_PRECISIONS),
-    ):
-        if mode not in modes:
-            raise ValueError(f"{name} must be one of {modes}, got {mode!r}")
-    if not isinstance(compile_target, bool):
-        raise ValueError(f"compile_target must be True or False, got {compile_target!r}")
+# What a value must be, and how the error says it.
+Rule = tuple[Callable[[Any], bool], str]
+
+
+def _integer(low: int, none: bool = False) -> Rule:
+    def valid(value: Any) -> bool:
+        return (none and value is None) or (_is_whole_number(value) and value >= low)
+
+    return valid, ("None or " if none else "") + f"an integer >= {low}"
+
+
+def _positive() -> Rule:
+    return (lambda value: _is_finite(value) and value > 0), "a finite float > 0"
+
+
+def _unit_interval() -> Rule:
+    return (lambda value: _is_number(value) and 0 <= value <= 1), "a float in [0, 1]"
+
+
+def _one_of(choices: tuple[str, ...]) -> Rule:
+    return (lambda value: value in choices), f"one of {choices}"
+
+
+def _flag() -> Rule:
+    return (lambda value: isinstance(value, bool)), "True or False"
+
+
+# SAP's hyperparameters and SB3's that SAP checks, each with its rule. ent_coef and target_subset are checked
+# after them (their rules need parse_ent_coef and n_particles), then the combinations.
+HYPERPARAMETER_RULES: dict[str, Rule] = {
+    "batch_size": _integer(1),
+    "learning_starts": _integer(0),
+    "tau": _unit_interval(),
+    "gamma": _unit_interval(),
+    "target_update_interval": _integer(1),
+    "warmup_steps": _integer(0, none=True),
+    "warmup_actions": _one_of(WARMUP_ACTIONS),
+    "n_particles": _integer(1),
+    "target_entropy": ((lambda value: value == "auto" or _is_finite(value)), "'auto' or a float"),
+    "ent_coef_entropy": _one_of(ENT_COEF_ENTROPIES),
+    "ent_coef_states": _integer(1),
+    "d_min": ((lambda value: value == "auto" or (_is_finite(value) and value >= 0)), "a finite float >= 0 or 'auto'"),
+    "sigma_max": _positive(),
+    "particle_update_interval": _integer(1),
+    "particle_update": _one_of(PARTICLE_UPDATE_MODES),
+    "resampling": _one_of(RESAMPLING_MODES),
+    "use_target_particles": _flag(),
+    "n_critics": _integer(1),
+    "refine_steps": _integer(0),
+    "refine_step_size": _positive(),
+    "particle_init_range": ((lambda value: _is_number(value) and 0 < value <= 1), "a float in (0, 1]"),
+    "target_precision": _one_of(TARGET_PRECISIONS),
+    "compile_target": _flag(),
+}
+CHECKED_HYPERPARAMETERS = (*HYPERPARAMETER_RULES, "ent_coef", "target_subset")
+
+
+def check_hyperparameters(values: dict[str, Any]) -> None:
+    """
+    Raise a ValueError that names the parameter for each value SAP cannot run with.
+
+    :param values: the value of each of ``CHECKED_HYPERPARAMETERS``
+    """
+    for name, (valid, what) in HYPERPARAMETER_RULES.items():
+        if not valid(values[name]):
+            raise ValueError(f"{name} must be {what}, got {values[name]!r}")
+    learned = parse_ent_coef(values["ent_coef"])[1]
+    n_particles, target_subset = values["n_particles"], values["target_subset"]
     if target_subset is not None and (not _is_whole_number(target_subset) or not 1 <= target_subset <= n_particles):
         raise ValueError(f"target_subset must be None or an integer in [1, n_particles={n_particles}], got {target_subset!r}")
     # alpha's rule only matters where alpha is learned.
-    entropy_rule = ent_coef_entropy if parse_ent_coef(ent_coef)[1] else None
-    _check_combinations(particle_update, resampling, entropy_rule, target_subset, n_particles)
+    entropy_rule = values["ent_coef_entropy"] if learned else None
+    _check_combinations(values["particle_update"], values["resampling"], entropy_rule, target_subset, n_particles)
 
 
 def _check_combinations(

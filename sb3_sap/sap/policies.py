@@ -2,7 +2,7 @@
 
 import inspect
 import math
-from typing import Any, cast
+from typing import Any, Generic, TypeVar, cast
 
 import numpy as np
 import torch as th
@@ -98,6 +98,7 @@ class ActionParticlePolicy(BasePolicy):
     critic_target: ParticleCritic
     particles: ActionParticles
     ent_coef_tensor: th.Tensor
+    log_ent_coef_tensor: th.Tensor
 
     def __init__(
         self,
@@ -224,6 +225,37 @@ class ActionParticlePolicy(BasePolicy):
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         return self._predict(obs, deterministic=deterministic)
 
+    def predict(
+        self,
+        observation: np.ndarray | dict[str, np.ndarray],
+        state: tuple[np.ndarray, ...] | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = False,
+    ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
+        """SB3's ``predict``, which first refuses an observation that holds a NaN or an infinity."""
+        for key, value in observation.items() if isinstance(observation, dict) else [(None, observation)]:
+            array = np.asarray(value)
+            if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
+                what = "observation" if key is None else f"observation[{key!r}]"
+                raise ValueError(
+                    f"predict() got a non-finite {what}: {array.tolist()}. SAP's policy compares Q-values at its "
+                    "particles, which a NaN or an infinity makes meaningless"
+                )
+        return super().predict(observation, state, episode_start, deterministic)
+
+    def unscale_action(self, scaled_action: np.ndarray) -> np.ndarray:
+        """
+        Rescale an action from ``[-1, 1]`` to the action space's ``[low, high]``, in its dtype. A mean on the box's
+        surface (where the projection puts it) maps to the bound itself: ``low + (a + 1) / 2 * (high - low)``
+        alone can round one step past it.
+
+        :param scaled_action: the action in ``[-1, 1]``
+        :return: the action in the environment's bounds
+        """
+        action_space = cast(spaces.Box, self.action_space)
+        low, high = action_space.low, action_space.high
+        return np.clip(low + 0.5 * (scaled_action + 1.0) * (high - low), low, high).astype(action_space.dtype, copy=False)
+
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
         Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: sample the particles,
@@ -236,6 +268,12 @@ class ActionParticlePolicy(BasePolicy):
         # tracking), which costs more than the small products of acting. Refining on a critic that is not ReLU
         # differentiates it by autograd, which inference mode forbids.
         inference = self.refine_steps == 0 or self.critic.relu_heads
+        if not inference and th.is_inference_mode_enabled():
+            # Autograd is needed, also under a caller's inference mode: out of it, on ordinary copies of its tensors.
+            with th.inference_mode(False), th.no_grad():
+                if isinstance(observation, dict):
+                    return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
+                return self._act(observation.clone(), deterministic)
         with th.inference_mode() if inference else th.no_grad():
             actions = self._act(observation, deterministic)
         # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
@@ -312,6 +350,30 @@ POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "ref
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }
+SettingType = TypeVar("SettingType")
+
+
+class PolicySetting(Generic[SettingType]):
+    """
+    An attribute of SAP that is a setting of its policy (``POLICY_SETTINGS``): once the policy exists, it is read
+    from the policy and written to both, so ``model.refine_steps`` and ``model.policy.refine_steps`` are one value.
+    The model's own copy is what it saves; ``SAP.save`` brings it up to date first.
+    """
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, model: Any, owner: type | None = None) -> SettingType:
+        if model is None:
+            return self  # type: ignore[return-value]  # the class attribute itself
+        policy = model.__dict__.get("policy")
+        return getattr(policy, self.name) if policy is not None else model.__dict__[self.name]
+
+    def __set__(self, model: Any, value: SettingType) -> None:
+        model.__dict__[self.name] = value
+        policy = model.__dict__.get("policy")
+        if policy is not None:
+            setattr(policy, self.name, value)
 
 
 class CnnPolicy(ActionParticlePolicy):

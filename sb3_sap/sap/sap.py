@@ -4,6 +4,7 @@ import io
 import math
 import pathlib
 import weakref
+from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar
 
 import torch as th
@@ -19,6 +20,7 @@ from torch.nn import functional as F
 
 from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
 from sb3_sap.sap.checks import (
+    CHECKED_HYPERPARAMETERS,
     check_action_space,
     check_hyperparameters,
     parse_ent_coef,
@@ -35,6 +37,7 @@ from sb3_sap.sap.policies import (
     CnnPolicy,
     MlpPolicy,
     MultiInputPolicy,
+    PolicySetting,
     soft_value,
     softmax_entropy,
 )
@@ -43,6 +46,31 @@ from sb3_sap.sap.rollout import ParticleRolloutMixin
 from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
+
+
+class AfterPolicyLoad:
+    """
+    The post-hook of the policy's ``load_state_dict``: it tells the algorithm that new weights came in. It holds a
+    weak reference, so that the policy does not keep the algorithm alive. A deep copy of the algorithm gives its
+    policy a hook on the copy; a policy copied or pickled alone has no algorithm to tell.
+
+    :param model: the algorithm whose policy it hooks
+    """
+
+    def __init__(self, model: "SAP | None") -> None:
+        self.model = None if model is None else weakref.ref(model)
+
+    def __call__(self, module: th.nn.Module, incompatible_keys: Any) -> None:
+        model = None if self.model is None else self.model()
+        if model is not None:
+            model._after_policy_load()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> "AfterPolicyLoad":
+        model = None if self.model is None else self.model()
+        return AfterPolicyLoad(memo.get(id(model)))
+
+    def __reduce__(self) -> tuple[type, tuple[None]]:
+        return AfterPolicyLoad, (None,)
 
 
 class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
@@ -169,13 +197,13 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: ActionParticlePolicy
-    # POLICY_SETTINGS, set from whichever route gave them (see resolve_policy_settings)
-    n_particles: int
-    sigma_max: float
-    n_critics: int
-    refine_steps: int
-    refine_step_size: float
-    particle_init_range: float
+    # POLICY_SETTINGS, set from whichever route gave them (see resolve_policy_settings), one value with the policy's
+    n_particles = PolicySetting[int]()
+    sigma_max = PolicySetting[float]()
+    n_critics = PolicySetting[int]()
+    refine_steps = PolicySetting[int]()
+    refine_step_size = PolicySetting[float]()
+    particle_init_range = PolicySetting[float]()
     # A model saved before ent_coef_states existed measured the entropy on 32 states: it loads with them.
     ent_coef_states: int = LEGACY_ENTROPY_STATES
     critic: ParticleCritic
@@ -263,6 +291,8 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         self.resampling = resampling
         self.use_target_particles = use_target_particles
         self.target_update_interval = target_update_interval
+        # SB3's own settings that SAP checks: OffPolicyAlgorithm sets them again, to the same values.
+        self.batch_size, self.learning_starts, self.tau, self.gamma = batch_size, learning_starts, tau, gamma
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
         self.target_precision_: str | None = None
@@ -339,15 +369,8 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         self._setup_target_evaluation()
         self._setup_ent_coef()
         # Whatever loads the policy's weights (set_parameters, SAP.load, policy.load_state_dict), alpha and the
-        # evaluators' copies follow them. A weak reference: the policy does not keep the algorithm alive.
-        algorithm = weakref.ref(self)
-
-        def after_load(module: th.nn.Module, incompatible_keys: Any) -> None:
-            model = algorithm()
-            if model is not None:
-                model._after_policy_load()
-
-        self.policy.register_load_state_dict_post_hook(after_load)
+        # evaluators' copies follow them.
+        self.policy.register_load_state_dict_post_hook(AfterPolicyLoad(self))
 
     def _after_policy_load(self) -> None:
         """New weights in the policy: log alpha goes on from the policy's (a fixed alpha stays), the evaluators re-copy."""
@@ -355,27 +378,7 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         self.target_evaluator.sync()
 
     def _check_hyperparameters(self) -> None:
-        check_hyperparameters(
-            warmup_steps=self.warmup_steps,
-            warmup_actions=self.warmup_actions,
-            n_particles=self.n_particles,
-            target_entropy=self.target_entropy,
-            ent_coef=self.ent_coef,
-            ent_coef_entropy=self.ent_coef_entropy,
-            ent_coef_states=self.ent_coef_states,
-            d_min=self.d_min,
-            sigma_max=self.sigma_max,
-            particle_update_interval=self.particle_update_interval,
-            particle_update=self.particle_update,
-            resampling=self.resampling,
-            n_critics=self.n_critics,
-            refine_steps=self.refine_steps,
-            refine_step_size=self.refine_step_size,
-            particle_init_range=self.particle_init_range,
-            target_precision=self.target_precision,
-            target_subset=self.target_subset,
-            compile_target=self.compile_target,
-        )
+        check_hyperparameters({name: getattr(self, name) for name in CHECKED_HYPERPARAMETERS})
 
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
@@ -587,6 +590,17 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
             _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
         # Loading the policy's weights brings alpha and the evaluators along (_after_policy_load).
         super().set_parameters(self._ent_coef_params(params), exact_match=exact_match, device=device)
+
+    def save(
+        self,
+        path: str | pathlib.Path | io.BufferedIOBase,
+        exclude: Iterable[str] | None = None,
+        include: Iterable[str] | None = None,
+    ) -> None:
+        """SB3's ``save``, with the policy's settings as they are now (``model.policy.refine_steps = 0`` included)."""
+        for name in POLICY_SETTINGS:
+            self.__dict__[name] = getattr(self.policy, name)
+        super().save(path, exclude, include)
 
     def learn(
         self: SelfSAP,
