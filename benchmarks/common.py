@@ -1,5 +1,6 @@
 """Shared helpers of the benchmarks: the machine description, the results sections and the measurement records."""
 
+import functools
 import json
 import platform
 import re
@@ -34,8 +35,13 @@ def machine_description() -> str:
     )
 
 
+@functools.cache
 def code_commit() -> str:
-    """:return: the commit of the code that runs, ``+changes`` after it where the code differs from it ("unknown": no git)"""
+    """
+    :return: the commit of the code that runs, ``+changes`` after it where the code differs from it ("unknown": no
+        git). Read once per process, at the first call, near when the process imported the code: a tree changed
+        while it runs does not change what it runs.
+    """
     import subprocess
 
     root = Path(__file__).resolve().parents[1]

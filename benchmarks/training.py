@@ -239,6 +239,7 @@ def zoo_run(spec: RunSpec, folder: Path, checkpoint: CheckpointOptions | None = 
     :return: the run's folder and what its record says beyond the spec
     """
     start = time.perf_counter()
+    commit = code_commit()
     set_random_seed(spec.seed)
     manager = zoo_manager(spec, folder)
     model, saved_hyperparams = manager.setup_experiment()
@@ -269,6 +270,8 @@ def zoo_run(spec: RunSpec, folder: Path, checkpoint: CheckpointOptions | None = 
             "checkpoint_seconds": before["checkpoint_seconds"] + (written.seconds if written is not None else 0.0),
             "wall_seconds": before["wall_seconds"] + now - start,
             "resumes": before["resumes"],
+            # The code of each part of a resumed run, in order.
+            "commits": [*before.get("commits", []), commit],
         }
 
     def progress() -> dict[str, Any]:
@@ -279,7 +282,7 @@ def zoo_run(spec: RunSpec, folder: Path, checkpoint: CheckpointOptions | None = 
             "n_timesteps": int(manager.n_timesteps),
             "config": config,
             **so_far(),
-            "commit": code_commit(),
+            "commit": commit,
             "machine": machine_description(),
             "updated_at": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         }
