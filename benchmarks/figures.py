@@ -85,6 +85,27 @@ def curves_figure(
     return runs
 
 
+def long_run_curves(groups: Groups, envs: list[str], path: Path) -> None:
+    """The paper's Fig. 3c/d for long runs: each run's evaluation return, as far as it went, and the random policy's."""
+    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
+    runs = []
+    for ax, env_id in zip(axes[0], envs, strict=True):
+        for folder, color in (("sap", "tab:blue"), ("sac", "tab:orange")):
+            for index, run in enumerate(groups.get((folder, env_id), [])):
+                name = f"{label(folder)}, seed {run.record['seed']}"
+                ax.plot(run.timesteps, run.returns, color=color, alpha=1.0 - 0.25 * index, label=name)
+                runs.append(run)
+        low = random_score(groups, env_id)
+        if low is not None:
+            ax.axhline(low, color="grey", linestyle="--", label="random policy")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("evaluation return")
+        ax.set_title(env_id)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
+    save_figure(fig, path, runs, shade="none, one line per run")
+
+
 def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
     """Fig. 1: mean distance between particles and close pairs (% of pairs) over training."""
     folders = [folder for folder, env in groups if env == env_id and folder.startswith("sap")]

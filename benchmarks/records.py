@@ -69,13 +69,18 @@ class Run:
         return pd.read_csv(path) if path.exists() else None
 
 
-def load_runs(log_folder: Path) -> dict[tuple[str, str], list[Run]]:
-    """:return: every finished run with evaluations, by (algorithm folder, env), sorted by seed"""
+def load_runs(log_folder: Path, running: bool = False) -> dict[tuple[str, str], list[Run]]:
+    """
+    :param running: also the runs still going, as far as they went (``running/<run>/``, :mod:`benchmarks.run`
+        with checkpoints)
+    :return: every finished run with evaluations, by (algorithm folder, env), sorted by seed
+    """
     groups: dict[tuple[str, str], list[Run]] = {}
+    statuses = ("finished", "running") if running else ("finished",)
     for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
         record = json.loads(path.read_text())
         evaluations = path.parent / "evaluations.npz"
-        if record.get("status") != "finished" or not evaluations.exists():
+        if record.get("status") not in statuses or not evaluations.exists():
             continue
         data = np.load(evaluations)
         if len(data["timesteps"]) == 0:

@@ -7,6 +7,7 @@ figures) from another folder of records. Nothing is trained: what the records la
 """
 
 import argparse
+import inspect
 import shutil
 import tempfile
 from pathlib import Path
@@ -97,8 +98,9 @@ def write_table(spec: Table, out: Path, reps: int) -> None:
     if spec.kind == "benchmark":
         path.write_text("\n".join(benchmark(spec.options["records"], out, reps)) + "\n")
         return
-    # A kind is the function of benchmarks.tables of that name.
-    lines = getattr(tables, spec.kind)(**spec.options)
+    # A kind is the function of benchmarks.tables of that name; one that draws a figure is told where.
+    kind = getattr(tables, spec.kind)
+    lines = kind(**spec.options, **({"out": out} if "out" in inspect.signature(kind).parameters else {}))
     write_section(path, spec.section, [*lines, *(["", spec.note] if spec.note else [])])
 
 

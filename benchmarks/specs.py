@@ -82,6 +82,8 @@ REACHER_SCREENS = ("gamma-0.99", "refine-5", "d_min-auto", "refine-5-d_min-auto"
 TABLES = [
     # The report: the main table, the variants, rliable's aggregate and the figures, from the main records.
     Table("benchmark.md", "", "benchmark", {"records": "records"}),
+    # learn(1e6): the defaults against SAC at the paper's budget, finished or as far as the runs went.
+    Table("million.md", "million", "long_runs", {"records": "million", "envs": [CHEETAH, "Swimmer-v4"]}),
     against_sac("goal.md", "records", [*SHORT_TASKS, "Swimmer-v4", "Walker2d-v4"], section="sap-50000"),
     against_sac("defaults.md", "defaults/ent_coef-0.073", SHORT_TASKS, "default entry, ent_coef 0.073"),
     against_sac("defaults.md", "defaults/ent_coef-auto", SHORT_TASKS, "default entry, ent_coef auto"),

@@ -7,6 +7,7 @@ section. :mod:`benchmarks.report` calls them and writes the sections.
 import json
 import math
 from functools import cache
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -17,7 +18,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, shown
-from benchmarks.figures import iqm_and_mean
+from benchmarks.figures import iqm_and_mean, long_run_curves
 from benchmarks.protocol import (
     AUTHORS_SEEDS,
     BASELINES,
@@ -28,7 +29,7 @@ from benchmarks.protocol import (
     PAPER_VARIANTS,
     variant_spec,
 )
-from benchmarks.records import Run, describe, load_runs, n_particles, random_score
+from benchmarks.records import Run, describe, label, load_runs, n_particles, random_score
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.hyperparams import PAPER_HYPERPARAMS_PATH, load_hyperparams, parse_policy_kwargs
@@ -504,3 +505,64 @@ def cost(rates: str) -> list[str]:
         "",
         *rows,
     ]
+
+
+def long_runs(records: str, envs: list[str], out: Path | None = None, last: int = 5) -> list[str]:
+    """
+    Long runs, finished or as far as they went: each run's score (the mean of its last ``last`` evaluations, and the
+    last one), SAP's normalised against SAC's of the same seed at the steps both reached, speed and wall time; and
+    the learning curves (the paper's Fig. 3c/d) as ``figures/<records' name>.png`` under ``out``.
+
+    :param records: the runs' records, relative to ``benchmarks/results``
+    :param envs: the tasks, in order
+    :param out: the results folder the figure goes in (None: no figure)
+    :param last: how many of the last evaluations the score averages
+    :return: the lines of the section
+    """
+    groups = load_runs(RESULTS / records, running=True)
+    runs = [run for (_, env_id), group in groups.items() if env_id in envs for run in group]
+    if not runs:
+        return [f"Missing: no runs in `{records}` yet (`python -m benchmarks.run ... -f benchmarks/results/{records}`)."]
+    rows = [
+        f"| task | algorithm | seed | status | steps | score (mean of last {last}) | last | normalised | steps/s | hours | "
+        "resumes |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env_id in envs:
+        low = random_score(groups, env_id)
+        sac_runs = {run.record["seed"]: run for run in groups.get(("sac", env_id), [])}
+        for folder in ("sap", "sac", "random"):
+            for run in groups.get((folder, env_id), []):
+                sac = sac_runs.get(run.record["seed"])
+                normalised = "-"
+                if folder == "sap" and sac is not None and low is not None:
+                    # At the evaluations both runs have: one that is still going is compared where it is.
+                    length = min(len(run.returns), len(sac.returns))
+                    sap_score, sac_score = run.returns[:length][-last:].mean(), sac.returns[:length][-last:].mean()
+                    normalised = f"{(sap_score - low) / (sac_score - low):.2f} at {run.timesteps[length - 1]:,}"
+                record = run.record
+                seconds = record.get("learn_seconds", 0.0) - record.get("eval_seconds", 0.0)
+                seconds -= record.get("checkpoint_seconds", 0.0)
+                rate = f"{run.timesteps[-1] / seconds:.0f}" if folder != "random" and seconds > 0 else "-"
+                hours = f"{record['wall_seconds'] / 3600:.1f}" if "wall_seconds" in record else "-"
+                rows.append(
+                    f"| {env_id} | {label(folder)} | {record['seed']} | {record['status']} | {run.timesteps[-1]:,} | "
+                    f"{run.returns[-last:].mean():.1f} | {run.final:.1f} | {normalised} | {rate} | {hours} | "
+                    f"{record.get('resumes', 0)} |"
+                )
+    machines = sorted({run.record["machine"] for run in runs})
+    commits = sorted({commit for run in runs for commit in run.record.get("commits", [run.record.get("commit", "?")])})
+    lines = [
+        *rows,
+        "",
+        f"Records: `{shown(RESULTS / records)}`; evaluation every {runs[0].record['eval_freq']:,} steps over "
+        f"{runs[0].record['eval_episodes']} episodes (deterministic). steps/s: environment steps per second of training, "
+        "evaluations and checkpoints excluded, two runs side by side with one torch thread each. Normalised: "
+        "(SAP - random) / (SAC - random) of the scores, SAC of the same seed.  ",
+        f"Machine: {'; '.join(machines)}.  ",
+        f"Code: {', '.join(f'`{commit[:7]}{commit[40:]}`' for commit in commits)}.",
+    ]
+    if out is not None:
+        lines += ["", f"![Learning curves](figures/{Path(records).name}.png)"]
+        long_run_curves(groups, envs, out / "figures" / f"{Path(records).name}.png")
+    return lines

@@ -270,8 +270,8 @@ def zoo_run(spec: RunSpec, folder: Path, checkpoint: CheckpointOptions | None = 
             "checkpoint_seconds": before["checkpoint_seconds"] + (written.seconds if written is not None else 0.0),
             "wall_seconds": before["wall_seconds"] + now - start,
             "resumes": before["resumes"],
-            # The code of each part of a resumed run, in order.
-            "commits": [*before.get("commits", []), commit],
+            # The code of each part of a resumed run, in order ("unknown": a checkpoint older than this record).
+            "commits": [*before.get("commits", ["unknown"] if before["resumes"] else []), commit],
         }
 
     def progress() -> dict[str, Any]:
