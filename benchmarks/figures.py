@@ -18,7 +18,16 @@ from rliable import library as rly
 from rliable import metrics, plot_utils
 
 from benchmarks.common import REGENERATE
-from benchmarks.protocol import ABLATION, BASELINES, CHEETAH, PARTICLE_COUNTS, PROTOCOL, entry_values, variant_spec
+from benchmarks.protocol import (
+    ABLATION,
+    BASELINES,
+    CHEETAH,
+    PARTICLE_COUNTS,
+    PROTOCOL,
+    entry_values,
+    flat_config,
+    variant_spec,
+)
 from benchmarks.records import (
     REFERENCE_SOURCE,
     Run,
@@ -240,7 +249,7 @@ def figures(groups: Groups, envs: list[str], out: Path) -> list[str]:
         # user's run starts from the entry.
         runs = groups.get(("sap", env_id), [])
         # The entry as the runs had it (their record's config), which a later change of sap.yml does not rewrite.
-        entry = entry_values(env_id) | (runs[0].record.get("config", {}) if runs else {})
+        entry = entry_values(env_id) | (flat_config(runs[0].record.get("config", {})) if runs else {})
         draw = partial(curves_figure, groups, ablation, env_id, title="Ablation")
         add(f"Fig. 2: ablation, {env_id}", f"fig2_{env_id}", draw, f"the ablation variants on {env_id}")
         # The entry's own N beside the paper's three counts shows the trend from the default, once there is one.

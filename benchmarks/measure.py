@@ -44,8 +44,8 @@ from benchmarks.tables import run_kinds
 from benchmarks.training import RunSpec, zoo_manager
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.sap import policies
-from sb3_sap.sap.ent_coef import spread_states
-from sb3_sap.sap.precision import resolve_precision
+from sb3_sap.sap.fast import resolve_precision
+from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
 
 MEASUREMENTS = RESULTS / "measurements"
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,33 +139,18 @@ def speed_variants() -> dict[str, tuple[str, dict[str, Any]]]:
     """:return: the models of the speed table: the peers, SAP's entry and the paper's configuration with each option"""
     auto, _ = resolve_precision("auto", th.device("cpu"))
     paper = dict(PAPER_HYPERPARAMS)
-    n = paper["n_particles"]
+    n = paper["policy_kwargs"]["n_particles"]
     return {
         "SAC": ("sac", {}),
         "TD3": ("td3", {}),
         "DDPG": ("ddpg", {}),
-        f"SAP defaults (N=8, refine_steps 5, ent_coef_states 8, auto: {auto})": ("sap", {}),
+        f"SAP defaults (N=8, refine_steps 5, auto: {auto})": ("sap", {}),
         "SAP defaults, float32": ("sap", {"target_precision": "float32"}),
         "SAP defaults, alpha fixed at 0.073": ("sap", {"ent_coef": 0.073}),
-        f"SAP defaults, ent_coef_entropy target (auto: {auto})": ("sap", {"ent_coef_entropy": "target"}),
-        "SAP defaults, ent_coef_entropy target, float32": (
-            "sap",
-            {"ent_coef_entropy": "target", "target_precision": "float32"},
-        ),
-        f"SAP defaults, ent_coef_entropy visited (auto: {auto})": ("sap", {"ent_coef_entropy": "visited"}),
-        "SAP defaults, ent_coef_entropy visited, float32": (
-            "sap",
-            {"ent_coef_entropy": "visited", "target_precision": "float32"},
-        ),
-        f"SAP defaults, ent_coef_states 16 (auto: {auto})": ("sap", {"ent_coef_states": 16}),
-        f"SAP defaults, ent_coef_states 32 (auto: {auto})": ("sap", {"ent_coef_states": 32}),
         f"SAP defaults, refine_steps 0 (auto: {auto})": ("sap", {"refine_steps": 0}),
         "SAP defaults, refine_steps 0, float32": ("sap", {"refine_steps": 0, "target_precision": "float32"}),
         f"SAP paper N={n} (auto: {auto})": ("sap", paper),
         f"SAP paper N={n} float32": ("sap", {**paper, "target_precision": "float32"}),
-        f"SAP paper N={n} float32 compile": ("sap", {**paper, "target_precision": "float32", "compile_target": True}),
-        f"SAP paper N={n} bf16 compile": ("sap", {**paper, "target_precision": "bfloat16", "compile_target": True}),
-        f"SAP paper N={n} K={n // 4} (auto)": ("sap", {**paper, "target_subset": n // 4}),
         "SAP paper N=64 (auto)": ("sap", {**paper, "n_particles": 64}),
         "SAP paper N=16 (auto)": ("sap", {**paper, "n_particles": 16}),
     }
@@ -205,16 +190,17 @@ def speed(args: argparse.Namespace, folder: Path) -> None:
 
 
 def column_label(model: SAP) -> str:
-    """:return: the precision and compilation a model runs, and whether that precision is what "auto" picks here"""
+    """:return: the precision a model runs, and whether it is what "auto" picks here"""
     precision = "bf16" if model.target_precision_ == "bfloat16" else str(model.target_precision_)
     auto, _ = resolve_precision("auto", model.device)
     default = ", auto's choice here" if model.target_precision_ == auto else ""
-    return f"{precision} ({'compiled' if model.compile_target else 'eager'}{default})"
+    return f"{precision}{default}"
 
 
 def profile(args: argparse.Namespace, folder: Path) -> None:
     """Where one step goes, at the defaults and with the paper's configuration: each phase, timed on its own."""
-    configurations = {"defaults": {}, f"paper's N={PAPER_HYPERPARAMS['n_particles']}": dict(PAPER_HYPERPARAMS)}
+    paper_n = PAPER_HYPERPARAMS["policy_kwargs"]["n_particles"]
+    configurations = {"defaults": {}, f"paper's N={paper_n}": dict(PAPER_HYPERPARAMS)}
     columns, headers = [], []
     for i, (name, hyperparams) in enumerate(configurations.items()):
         model = build("sap", hyperparams, 200, folder / str(i))
@@ -232,12 +218,7 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
             model.critic.optimizer.step()
 
         def alpha_step(model: SAP, observations: Any) -> None:
-            # With ent_coef_entropy "target" or "visited" the entropy comes free: only the step is left.
-            if model.ent_coef_entropy == "acting":
-                entropy = model.policy_entropy(spread_states(observations, model.ent_coef_states))
-            else:
-                entropy = th.ones(())
-            model._ent_coef_step(entropy, [])
+            model._ent_coef_step(model.policy_entropy(spread_states(observations, ENTROPY_STATES)), [])
 
         def act_unrefined(model: SAP = model, obs: Any = obs) -> None:
             refine_steps, model.policy.refine_steps = model.policy.refine_steps, 0
@@ -263,8 +244,8 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
                 (lambda m=model, d=data: alpha_step(m, d.observations)) if model.ent_coef_optimizer else None
             ),
             "acting: predict(1 obs)": lambda m=model, o=obs: m.predict(o),
-            "acting on the torch path of batches": act_batched if model.refine_steps else None,
-            "acting without refinement": act_unrefined if model.refine_steps else None,
+            "acting on the torch path of batches": act_batched if model.policy.refine_steps else None,
+            "acting without refinement": act_unrefined if model.policy.refine_steps else None,
             "particle step (every c steps)": lambda m=model, d=data: m._update_particles(d.observations),
         }
         column |= {name: median_ms(phase, 50) if phase else None for name, phase in phases.items()}
@@ -348,7 +329,7 @@ def export(args: argparse.Namespace, folder: Path) -> None:
     for label, sap in saps.items():
         assert isinstance(sap, SAP)
         critic = "-".join(map(str, sap.policy.net_arch))
-        graphs[f"SAP {label} (N = {sap.n_particles}, Q {critic}, refine_steps {sap.refine_steps})"] = (
+        graphs[f"SAP {label} (N = {sap.policy.n_particles}, Q {critic}, refine_steps {sap.policy.refine_steps})"] = (
             export_onnx(sap, folder / f"{label}.onnx"),
             export_torchscript(sap, folder / f"{label}.pt"),
             sum(p.numel() for p in sap.critic.parameters()) + 2 * sap.particles.means.numel(),

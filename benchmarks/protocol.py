@@ -8,7 +8,8 @@ import inspect
 from typing import Any
 
 from sb3_sap import SAP
-from sb3_sap.hyperparams import load_hyperparams
+from sb3_sap.hyperparams import load_hyperparams, parse_policy_kwargs
+from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS, POLICY_SETTINGS
 
 # The paper's task for the ablation, the particle counts and every timing of one process.
 CHEETAH = "HalfCheetah-v4"
@@ -64,10 +65,23 @@ def warm_up_cap(budget: int) -> int:
     return budget // LEARNING_STARTS_FRACTION
 
 
+def flat_config(config: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param config: SAP's hyperparameters (a run's record, an entry), ``policy_kwargs`` as a dict or in text form
+    :return: them with the policy's settings (``n_particles``, ...) at the top level too, where records made before
+        the settings moved into ``policy_kwargs`` hold them
+    """
+    try:
+        kwargs = parse_policy_kwargs({"policy_kwargs": config.get("policy_kwargs") or {}})["policy_kwargs"]
+    except (NameError, SyntaxError, TypeError):
+        kwargs = {}  # a policy_kwargs with more than plain values (an activation class): no settings of the method
+    return {**config, **{name: value for name, value in kwargs.items() if name in POLICY_SETTINGS}}
+
+
 def entry_values(env_id: str) -> dict[str, Any]:
-    """:return: SAP's keyword arguments for the task: sap.yml's entry, and SAP's defaults where it is silent"""
+    """:return: SAP's settings for the task, flat: sap.yml's entry, and SAP's and its policy's defaults where it is silent"""
     defaults = {name: p.default for name, p in inspect.signature(SAP.__init__).parameters.items()}
-    return {**defaults, **load_hyperparams(env_id)}
+    return {**defaults, **POLICY_SETTING_DEFAULTS, **flat_config(load_hyperparams(env_id))}
 
 
 def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from benchmarks.protocol import BASELINES, PROTOCOL, variant_spec
+from benchmarks.protocol import BASELINES, PROTOCOL, flat_config, variant_spec
 from benchmarks.training import RECORD
-from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
+from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS
 
 # Normalisation: (score - random) / (reference - random). rl-zoo3 has none for MuJoCo, so the reference is
 # SB3's SAC in rl-zoo3's own benchmark table (rl-baselines3-zoo, benchmark.md: 1M steps on the v3 MuJoCo
@@ -122,7 +122,7 @@ def diagnostics_curve(runs: list[Run], key: str) -> tuple[np.ndarray, np.ndarray
 
 def n_particles(run: Run) -> int:
     """:return: the run's number of particles (SAP's default where its config does not set it: no committed record)"""
-    return int(run.record.get("config", {}).get("n_particles", POLICY_SETTING_DEFAULTS["n_particles"]))
+    return int(flat_config(run.record.get("config", {})).get("n_particles", POLICY_SETTING_DEFAULTS["n_particles"]))
 
 
 def reference(env_id: str) -> tuple[float, str] | None:

@@ -27,6 +27,7 @@ from benchmarks.protocol import (
     PAPER_STEPS,
     PAPER_TASKS,
     PAPER_VARIANTS,
+    flat_config,
     variant_spec,
 )
 from benchmarks.records import Run, describe, label, load_runs, n_particles, random_score
@@ -34,6 +35,7 @@ from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.hyperparams import PAPER_HYPERPARAMS_PATH, load_hyperparams, parse_policy_kwargs
 from sb3_sap.sap.particles import ActionParticles
+from sb3_sap.sap.policies import POLICY_SETTINGS
 from sb3_sap.zoo import convert_sap_params
 
 RATIO = 0.9  # the bar of the comparison with SAC: SAP's mean over seeds at least this times SAC's
@@ -234,10 +236,16 @@ def last_values(run: Run) -> dict[str, float]:
 def changes(run: Run) -> str:
     """:return: where the run's config differs from the authors' HalfCheetah settings (the warm-up aside)"""
     ignored = ("n_timesteps", "learning_starts")
-    authors = {
-        key: value for key, value in load_hyperparams(AUTHORS_ENTRY, PAPER_HYPERPARAMS_PATH).items() if key not in ignored
-    }
-    config = parse_policy_kwargs({key: value for key, value in run.record.get("config", {}).items() if key not in ignored})
+
+    def flat(entry: dict[str, Any]) -> dict[str, Any]:
+        # The policy's settings at the top level, where the older records hold them; policy_kwargs keeps the rest.
+        values = flat_config(parse_policy_kwargs({key: value for key, value in entry.items() if key not in ignored}))
+        if isinstance(values.get("policy_kwargs"), dict):
+            values["policy_kwargs"] = {k: v for k, v in values["policy_kwargs"].items() if k not in POLICY_SETTINGS}
+        return values
+
+    authors = flat(load_hyperparams(AUTHORS_ENTRY, PAPER_HYPERPARAMS_PATH))
+    config = flat(run.record.get("config", {}))
     differing = {key: value for key, value in config.items() if authors.get(key) != value}
     return ", ".join(f"{key} {value}" for key, value in sorted(differing.items())) or "(the authors' settings)"
 
@@ -394,8 +402,12 @@ def tuning(journal: str, study: str, shown_trials: int = 10) -> list[str]:
         curve = " ".join(f"{value:.0f}" for _, value in sorted(trial.intermediate_values.items()))
         assert trial.datetime_start is not None and trial.datetime_complete is not None, "a complete trial has both"
         minutes = (trial.datetime_complete - trial.datetime_start).total_seconds() / 60
-        kwargs = sorted(convert_sap_params(trial.params).items())
-        net_arch = dict(kwargs).pop("policy_kwargs")["net_arch"]
+        converted = convert_sap_params(trial.params)
+        policy_kwargs = converted.pop("policy_kwargs")
+        net_arch = policy_kwargs["net_arch"]
+        # The policy's settings among the others, by name, as the sampler draws them.
+        converted.update({key: value for key, value in policy_kwargs.items() if key in POLICY_SETTINGS})
+        kwargs = sorted(converted.items())
         cells = [
             f"{key} {value:.3g}" if isinstance(value, float) else f"{key} {value}"
             for key, value in kwargs
@@ -422,11 +434,14 @@ def table_models() -> dict[str, tuple[str, BaseAlgorithm]]:
     sap = SAP(env=env, **{"policy": "MlpPolicy", **PAPER_HYPERPARAMS, **small})
     default = SAP("MlpPolicy", env, **small)
     models: dict[str, tuple[str, BaseAlgorithm]] = {
-        "SAP": (f"N = {sap.n_particles}, Q {arch(sap)} (paper, PAPER_HYPERPARAMS)", sap),
+        "SAP": (f"N = {sap.policy.n_particles}, Q {arch(sap)} (paper, PAPER_HYPERPARAMS)", sap),
         "DDPG": ("400-300 (paper)", DDPG("MlpPolicy", env, **small, **paper())),
         "TD3": ("400-300 (paper)", TD3("MlpPolicy", env, **small, **paper())),
         "SAC": ("400-300 (paper)", SAC("MlpPolicy", env, **small, **paper())),
-        "SAP, default": (f"N = {default.n_particles}, {default.n_critics} x Q {arch(default)} (SAP's defaults)", default),
+        "SAP, default": (
+            f"N = {default.policy.n_particles}, {default.policy.n_critics} x Q {arch(default)} (SAP's defaults)",
+            default,
+        ),
     }
     for algo in (DDPG, TD3, SAC):
         model = algo("MlpPolicy", env, **small)

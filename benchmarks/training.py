@@ -35,6 +35,8 @@ from stable_baselines3.common.utils import set_random_seed
 from benchmarks.checkpoint import CheckpointOptions, RunCheckpoint, latest, npz_bytes, replace_bytes, restore
 from benchmarks.common import code_commit, machine_description
 from benchmarks.protocol import warm_up_cap
+from sb3_sap.hyperparams import parse_policy_kwargs
+from sb3_sap.sap.policies import POLICY_SETTINGS
 
 RECORD = "record.json"
 # What a run keeps: what the report and rl-zoo3's plots read. rl-zoo3's evaluations (all_plots) and monitor files
@@ -82,6 +84,24 @@ class RunSpec:
         return json.loads(json.dumps(asdict(self), default=str))
 
 
+def fold_policy_settings(hyperparams: dict[str, Any]) -> None:
+    """
+    Move the policy's settings that a run gives at the top level (a variant's overrides, ``-params n_particles:16``)
+    into ``policy_kwargs``, where SAP takes them, over the entry's own. A ``policy_kwargs`` of plain values stays in
+    rl-zoo3's text form, so that the run's config reads as the file does.
+
+    :param hyperparams: a SAP run's hyperparameters, changed in place
+    """
+    settings = {name: hyperparams.pop(name) for name in POLICY_SETTINGS if name in hyperparams}
+    if not settings:
+        return
+    given = hyperparams.get("policy_kwargs") or {}
+    kwargs = {**(parse_policy_kwargs({"policy_kwargs": given})["policy_kwargs"]), **settings}
+    plain = all(isinstance(value, (bool, int, float, str, list, tuple, type(None))) for value in kwargs.values())
+    text = "dict(" + ", ".join(f"{name}={value!r}" for name, value in kwargs.items()) + ")"
+    hyperparams["policy_kwargs"] = text if plain else kwargs
+
+
 @functools.cache
 def experiment_manager_class() -> type:
     """
@@ -117,6 +137,8 @@ def experiment_manager_class() -> type:
                         if value is not None and int(value) > cap:
                             hyperparams[key] = cap
                             self.budget_rule[key] = [int(value), cap]
+            if self.algo == "sap":
+                fold_policy_settings(hyperparams)
             # rl-zoo3 saves this sorted copy as config.yml: it must show the values the run used.
             return hyperparams, OrderedDict(sorted(hyperparams.items()))
 

@@ -40,3 +40,13 @@ def parse_policy_kwargs(params: dict[str, Any]) -> dict[str, Any]:
     if isinstance(params.get("policy_kwargs"), str):
         params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict})
     return params
+
+
+# The default entry of sap_paper.yml, which says where each value comes from: the authors' HalfCheetah settings
+# (they ran Ant with them too) with the paper's N = 128 and its 400-300-300 Q network (Table I). SAP's keyword
+# arguments only, for SAP("MlpPolicy", env, **PAPER_HYPERPARAMS): the budget and the policy name are rl-zoo3's.
+PAPER_HYPERPARAMS: dict[str, Any] = {
+    name: value
+    for name, value in load_hyperparams("default", PAPER_HYPERPARAMS_PATH).items()
+    if name not in ("n_timesteps", "policy")
+}

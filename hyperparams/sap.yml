@@ -20,19 +20,15 @@ default: &short_budget
   particle_learning_rate: !!float 1.9e-3  # tuned on HalfCheetah-v4
   tau: 0.0106                       # tuned on HalfCheetah-v4
   gamma: 0.9995                     # tuned on HalfCheetah-v4
-  n_particles: 8                    # tuned on HalfCheetah-v4
   ent_coef: 'auto'                  # as SAC's; chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
-  ent_coef_entropy: 'acting'        # chosen on the 7-task suite: 'target' and 'visited' fell short on Ant-v4
-  ent_coef_states: 8                # chosen on the 7-task suite and its held-out seeds: 32 learns the same, slower
   d_min: 'auto'                     # follows N, the dimension and particle_init_range (0.475 on HalfCheetah-v4)
-  sigma_max: 0.058                  # tuned on HalfCheetah-v4
   particle_update_interval: 50      # tuned on HalfCheetah-v4
-  n_critics: 2                      # tuned on HalfCheetah-v4
   resampling: 'random'              # authors (HalfCheetah, Ant)
-  refine_steps: 5                   # beyond the paper, chosen on the 7-task suite: acting refines the particle
-  refine_step_size: 0.1             # with refine_steps
-  particle_init_range: 0.5          # beyond the paper, chosen on the 7-task suite (Ant-v4's control cost)
-  policy_kwargs: "dict(net_arch=[256, 256])"  # SAC's; chosen over the paper's 400-300-300 for speed
+  # The policy's settings: net_arch SAC's, chosen over the paper's 400-300-300 for speed; n_particles 8, sigma_max
+  # 0.058 and n_critics 2 tuned on HalfCheetah-v4; beyond the paper, chosen on the 7-task suite: acting refines the
+  # particle (refine_steps 5, refine_step_size 0.1) and the means start in half the box (particle_init_range 0.5,
+  # Ant-v4's control cost).
+  policy_kwargs: "dict(net_arch=[256, 256], n_particles=8, sigma_max=0.058, n_critics=2, refine_steps=5, refine_step_size=0.1, particle_init_range=0.5)"
 
 # Tuned by hand on 2 CPU cores (seeds 0-2, 10 deterministic evaluation episodes at 10k steps).
 # tests/test_learning.py trains with exactly these values and asserts a mean return of at least -300.
@@ -43,18 +39,15 @@ Pendulum-v1:
   learning_starts: 1000             # tuned
   batch_size: 256                   # tuned
   tau: 0.01                         # tuned
-  n_particles: 16                   # tuned: a 1-D action needs few particles
   ent_coef: 0.1                     # authors' grid {0.5, 0.1, 0.01}
   d_min: 0.05                       # tuned: 16 means on [-1, 1] are about 0.13 apart
   particle_update_interval: 10      # tuned
   gamma: 0.99                       # authors
   particle_learning_rate: !!float 1e-2  # authors
-  sigma_max: 0.1                    # authors
-  n_critics: 1                      # paper
   resampling: 'random'              # authors
-  refine_steps: 0                   # paper: the particle policy as published
-  particle_init_range: 1.0          # paper: the whole box
-  policy_kwargs: "dict(net_arch=[64, 64])"
+  # n_particles 16 tuned (a 1-D action needs few particles), sigma_max 0.1 the authors', n_critics 1 the paper's; the
+  # paper's particle policy (refine_steps 0) with the means in the whole box (particle_init_range 1.0).
+  policy_kwargs: "dict(net_arch=[64, 64], n_particles=16, sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)"
 
 # HalfCheetah: tuned for short budgets by rl-zoo3's optimizer (30k steps, values rounded):
 #   python -m rl_zoo3.train --algo sap --env HalfCheetah-v4 -n 30000 -optimize --n-trials 40 --sampler tpe

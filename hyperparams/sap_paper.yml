@@ -1,7 +1,7 @@
 # The paper's SAP (Kang, Lee and Oh, IROS 2019) in rl-zoo3's format, with the authors' settings from their code
 # and scripts (rllab-snu/soft_action_particle_method), chosen for 1M steps. Use it in place of sap.yml with
 #   python -m rl_zoo3.train --algo sap --env HalfCheetah-v4 --conf-file hyperparams/sap_paper.yml
-# Its default entry is SAP's PAPER_HYPERPARAMS (sb3_sap/sap/presets.py reads it from here).
+# Its default entry is SAP's PAPER_HYPERPARAMS (sb3_sap.hyperparams reads it from here).
 # d_min is a Euclidean distance here (paper, eq. 9). The authors compare the squared distance with their
 # min_d, so their min_d 0.3 is d_min sqrt(0.3) = 0.548 and their 0.1 is sqrt(0.1) = 0.316.
 # Where the authors searched alpha on a grid and the paper does not say which value won, an entry takes the
@@ -19,16 +19,14 @@ default: &paper
   particle_learning_rate: !!float 1e-2  # authors
   tau: 0.001                        # paper and authors
   gamma: 0.99                       # authors
-  n_particles: 128                  # authors' grid, paper Table I
   ent_coef: 0.1                     # authors' grid {0.5, 0.1, 0.01}
   d_min: 0.548                      # authors' min_d 0.3
-  sigma_max: 0.1                    # authors: a tenth of the action bound
   particle_update_interval: 100     # paper and authors
-  n_critics: 1                      # paper and authors
   resampling: 'random'              # authors
-  refine_steps: 0                   # paper and authors: acting picks a particle, no refinement
-  particle_init_range: 1.0          # paper and authors: the means start in the whole box
-  policy_kwargs: "dict(net_arch=[400, 300, 300])"  # paper; authors' 3-layer Q
+  # The paper's 400-300-300 Q (the authors' 3-layer Q), N 128 (the authors' grid, paper Table I), sigma_max 0.1 (the
+  # authors': a tenth of the action bound), one critic; acting picks a particle, no refinement, and the means start
+  # in the whole box (paper and authors).
+  policy_kwargs: "dict(net_arch=[400, 300, 300], n_particles=128, sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)"
 
 HalfCheetah-v4:
   <<: *paper
@@ -40,12 +38,13 @@ Ant-v4:
 # resampling. Swimmer: the same with N 32.
 Hopper-v4: &authors_hopper
   <<: *paper
-  n_particles: 64                   # authors
   ent_coef: 0.2                     # authors' grid {0.5, 0.2, 0.1}
   d_min: 0.316                      # authors' min_d 0.1
   resampling: 'dpp'                 # authors
-  policy_kwargs: "dict(net_arch=[400, 300])"  # authors' 2-layer Q
+  # The authors' 2-layer Q and N 64.
+  policy_kwargs: "dict(net_arch=[400, 300], n_particles=64, sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)"
 
 Swimmer-v4:
   <<: *authors_hopper
-  n_particles: 32                   # authors
+  # N 32 (authors).
+  policy_kwargs: "dict(net_arch=[400, 300], n_particles=32, sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)"

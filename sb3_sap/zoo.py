@@ -11,6 +11,7 @@ import optuna
 from torch import nn
 
 from sb3_sap.hyperparams import HYPERPARAMS_PATH
+from sb3_sap.sap.policies import POLICY_SETTINGS
 from sb3_sap.sap.sap import SAP
 
 NET_ARCH = {
@@ -72,13 +73,15 @@ def convert_sap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     keyword arguments; rl-zoo3 calls it for ``--trial-id`` and for its best-trial report.
 
     :param sampled_params: the trial's parameters
-    :return: keyword arguments of :class:`sb3_sap.SAP`
+    :return: keyword arguments of :class:`sb3_sap.SAP`, the policy's settings in ``policy_kwargs``
     """
     hyperparams = dict(sampled_params)
     hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
     hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
-    hyperparams["n_particles"] = 2 ** hyperparams.pop("n_particles_pow")
-    hyperparams["policy_kwargs"] = dict(net_arch=NET_ARCH[hyperparams.pop("net_arch")], activation_fn=nn.ReLU)
+    # The policy's settings of the method go where the policy takes them.
+    policy_kwargs = {name: hyperparams.pop(name) for name in POLICY_SETTINGS if name in hyperparams}
+    policy_kwargs["n_particles"] = 2 ** hyperparams.pop("n_particles_pow")
+    hyperparams["policy_kwargs"] = dict(net_arch=NET_ARCH[hyperparams.pop("net_arch")], activation_fn=nn.ReLU, **policy_kwargs)
     return hyperparams
 
 

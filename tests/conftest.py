@@ -23,3 +23,15 @@ def _seeded():
     random.seed(0)
     np.random.seed(0)
     th.manual_seed(0)
+
+
+def sap_kwargs(*parts: dict) -> dict:
+    """SAP's keyword arguments from several dicts, a later one over an earlier one, their ``policy_kwargs`` merged alike."""
+    merged: dict = {}
+    policy_kwargs: dict = {}
+    for part in parts:
+        merged.update(part)
+        policy_kwargs.update(part.get("policy_kwargs") or {})
+    if policy_kwargs:
+        merged["policy_kwargs"] = policy_kwargs
+    return merged

@@ -485,8 +485,8 @@ def test_the_profile_labels_come_from_the_runs(monkeypatch, tmp_path):
 
     # On Pendulum-v1: its entry (alpha fixed, no refinement, c = 10) and, as "the paper's", a small variant of it that
     # learns alpha, refines and has its own particle interval, on a CPU where "auto" is float32.
-    small = {"n_particles": 8, "batch_size": 16, "particle_update_interval": 7, "policy_kwargs": {"net_arch": [16]}}
-    small |= {"ent_coef": "auto", "refine_steps": 2}
+    small = {"batch_size": 16, "particle_update_interval": 7, "ent_coef": "auto"}
+    small |= {"policy_kwargs": {"net_arch": [16], "n_particles": 8, "refine_steps": 2}}
     monkeypatch.setattr(measure, "PAPER_HYPERPARAMS", small)
     monkeypatch.setattr(measure, "CHEETAH", "Pendulum-v1")
     monkeypatch.setattr(measure, "resolve_precision", lambda precision, device: ("float32", "no AMX"))

@@ -6,13 +6,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3.common.envs import FakeImageEnv
 from torch import nn
 
 from sb3_sap import SAP
 from sb3_sap.export import DeterministicParticleActor
 
-SMALL = dict(n_particles=4, learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]), particle_update_interval=5)
+SMALL = dict(learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16], n_particles=4), particle_update_interval=5)
 
 
 class BoxCheckingEnv(gym.Env):
@@ -47,7 +48,7 @@ def set_means(model: SAP, value: float) -> None:
 def test_a_mean_on_the_bound_acts_inside_the_box(dtype, refine_steps):
     # low + (1 + 1) / 2 * (high - low) rounds one step above high for this box, in float32 and in float64.
     env = BoxCheckingEnv(dtype=dtype)
-    model = SAP("MlpPolicy", env, refine_steps=refine_steps, **SMALL)
+    model = SAP("MlpPolicy", env, **sap_kwargs(SMALL, dict(policy_kwargs=dict(refine_steps=refine_steps))))
     obs = np.stack([env.observation_space.sample() for _ in range(3)])
     for value in (1.0, -1.0):
         set_means(model, value)
@@ -70,7 +71,7 @@ def test_unscaled_actions_stay_inside_any_box():
 def test_learn_sends_only_actions_inside_the_box():
     env = BoxCheckingEnv()
     # Means drawn in the whole box reach its bounds in the warm-up and after every projection.
-    model = SAP("MlpPolicy", env, particle_init_range=1.0, seed=0, **SMALL)
+    model = SAP("MlpPolicy", env, seed=0, **sap_kwargs(SMALL, dict(policy_kwargs=dict(particle_init_range=1.0))))
     set_means(model, 1.0)
     model.learn(300)
     assert env.outside == 0
@@ -78,7 +79,7 @@ def test_learn_sends_only_actions_inside_the_box():
 
 def test_the_exported_policy_acts_inside_the_box():
     env = BoxCheckingEnv()
-    model = SAP("MlpPolicy", env, refine_steps=0, **SMALL)
+    model = SAP("MlpPolicy", env, **sap_kwargs(SMALL, dict(policy_kwargs=dict(refine_steps=0))))
     set_means(model, 1.0)
     actor = DeterministicParticleActor(model.policy)
     with th.no_grad():
@@ -114,7 +115,7 @@ def test_policy_load_state_dict_keeps_a_fixed_alpha():
 
 def test_policy_load_state_dict_refreshes_the_bfloat16_target():
     # Two hidden layers: the product between them is the one that runs in bfloat16.
-    kwargs = {**SMALL, "policy_kwargs": dict(net_arch=[16, 16]), "target_precision": "bfloat16"}
+    kwargs = sap_kwargs(SMALL, dict(policy_kwargs=dict(net_arch=[16, 16]), target_precision="bfloat16"))
     source = SAP("MlpPolicy", "Pendulum-v1", seed=1, **kwargs)
     model = SAP("MlpPolicy", "Pendulum-v1", seed=2, **kwargs)
     model.policy.load_state_dict(source.policy.state_dict())
@@ -133,14 +134,8 @@ def test_a_policy_setting_changed_on_the_object_is_saved(tmp_path):
     actions, _ = model.predict(obs, deterministic=True)
     model.save(tmp_path / "sap.zip")
     loaded = SAP.load(tmp_path / "sap.zip")
-    assert loaded.policy.refine_steps == loaded.refine_steps == 0
+    assert loaded.policy.refine_steps == 0
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], actions)
-
-
-def test_a_policy_setting_changed_on_the_model_reaches_the_policy():
-    model = SAP("MlpPolicy", "Pendulum-v1", **SMALL)
-    model.refine_step_size = 0.05
-    assert model.policy.refine_step_size == 0.05
 
 
 # --- acting under any torch mode -----------------------------------------------------------------
@@ -148,7 +143,7 @@ def test_a_policy_setting_changed_on_the_model_reaches_the_policy():
 
 @pytest.mark.parametrize("n_obs", [1, 4])
 def test_predict_under_inference_mode_with_a_tanh_critic(n_obs):
-    model = SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, "policy_kwargs": dict(net_arch=[16], activation_fn=nn.Tanh)})
+    model = SAP("MlpPolicy", "Pendulum-v1", **sap_kwargs(SMALL, dict(policy_kwargs=dict(activation_fn=nn.Tanh))))
     obs = np.stack([model.observation_space.sample() for _ in range(n_obs)])
     expected, _ = model.predict(obs, deterministic=True)
     with th.inference_mode():
@@ -175,8 +170,8 @@ def test_predict_under_inference_mode_with_a_tanh_critic(n_obs):
         (dict(ent_coef=1e-46), "ent_coef"),
         (dict(ent_coef="auto_inf"), "ent_coef"),
         (dict(ent_coef="auto_1e-46"), "ent_coef"),
-        (dict(sigma_max=float("inf")), "sigma_max"),
-        (dict(refine_step_size=float("inf")), "refine_step_size"),
+        (dict(policy_kwargs=dict(sigma_max=float("inf"))), "sigma_max"),
+        (dict(policy_kwargs=dict(refine_step_size=float("inf"))), "refine_step_size"),
         (dict(d_min=float("inf")), "d_min"),
         (dict(target_entropy=float("nan")), "target_entropy"),
         (dict(batch_size=0), "batch_size"),
@@ -208,7 +203,7 @@ def test_a_non_finite_observation_to_predict_is_named(deterministic, value):
 
 def image_model() -> SAP:
     env = FakeImageEnv(screen_height=36, screen_width=36, n_channels=1, discrete=False)
-    return SAP("CnnPolicy", env, n_particles=4, buffer_size=100, learning_starts=10, batch_size=4, seed=0)
+    return SAP("CnnPolicy", env, buffer_size=100, learning_starts=10, batch_size=4, seed=0, policy_kwargs=dict(n_particles=4))
 
 
 @pytest.mark.slow

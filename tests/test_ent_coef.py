@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 import torch as th
 
-import sb3_sap.sap.sap as sap_module
 from sb3_sap import SAP
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, LEGACY_ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
+from sb3_sap.sap.sap import ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
 
-SMALL = dict(n_particles=8, learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), learning_rate=3e-3)
+SMALL = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32], n_particles=8), learning_rate=3e-3)
 
 
 def test_auto_defaults():
@@ -63,18 +62,6 @@ def test_policy_entropy_is_the_acting_policys():
     assert got == pytest.approx(expected, rel=1e-5)
 
 
-@pytest.mark.slow
-def test_alpha_settles_with_a_target_subset():
-    """The entropy target is 0.5 log N; on a subset of K = 4 of N = 64 particles the softmax could reach at most
-    log 4 < 0.5 log 64, and alpha would rise without limit. The acting policy spans all N."""
-    params = {**SMALL, "n_particles": 64}
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", target_subset=4, seed=0, **params)
-    model.learn(2500)
-    alpha = model.policy.ent_coef_tensor.item()
-    assert math.isfinite(alpha) and alpha < 2.0, f"alpha = {alpha}"
-    assert acting_entropy(model) == pytest.approx(model.target_entropy_value, abs=0.35)
-
-
 def test_a_fixed_float_stays_fixed():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.3, seed=0, **SMALL)
     model.learn(200)
@@ -108,10 +95,6 @@ def test_auto_save_load(tmp_path):
         (dict(ent_coef="auto", target_entropy=10.0), "target_entropy"),
         (dict(ent_coef="auto", target_entropy=-0.1), "target_entropy"),
         (dict(target_entropy="high"), "target_entropy"),
-        (dict(ent_coef_entropy="online"), "ent_coef_entropy"),
-        (dict(ent_coef_states=0), "ent_coef_states must be an integer >= 1"),
-        (dict(ent_coef_states=2.5), "ent_coef_states"),
-        (dict(ent_coef_entropy="target", target_subset=4), "ent_coef_entropy='target'.*target_subset=4"),
     ],
 )
 def test_bad_ent_coef(kwargs, match):
@@ -119,25 +102,13 @@ def test_bad_ent_coef(kwargs, match):
         SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, **kwargs})
 
 
-@pytest.mark.parametrize("ent_coef_states", [None, 32])
-def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch, tmp_path, ent_coef_states):
-    kwargs = {} if ent_coef_states is None else {"ent_coef_states": ent_coef_states}
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64, **kwargs})
+def test_alpha_learns_from_the_entropy_on_a_slice_of_the_batch(monkeypatch):
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, **{**SMALL, "batch_size": 64})
     seen = []
     entropy = model.policy_entropy
     monkeypatch.setattr(model, "policy_entropy", lambda observations: seen.append(len(observations)) or entropy(observations))
     model.learn(model.learning_starts + 5)
-    expected = ENTROPY_STATES if ent_coef_states is None else ent_coef_states
-    assert seen and set(seen) == {expected}
-    model.save(tmp_path / "sap.zip")
-    assert SAP.load(tmp_path / "sap.zip").ent_coef_states == expected
-    # A model saved before the setting existed measured the entropy on 32 states, and loads with them whatever the
-    # default has become since.
-    del model.__dict__["ent_coef_states"]
-    model.save(tmp_path / "old.zip")
-    monkeypatch.setattr(sap_module, "ENTROPY_STATES", LEGACY_ENTROPY_STATES // 2)
-    assert SAP.load(tmp_path / "old.zip").ent_coef_states == LEGACY_ENTROPY_STATES == 32
-    assert SAP("MlpPolicy", "Pendulum-v1", buffer_size=1).ent_coef_states == LEGACY_ENTROPY_STATES // 2
+    assert seen and set(seen) == {ENTROPY_STATES}
 
 
 def test_the_entropy_slice_spans_the_batch():
@@ -167,108 +138,25 @@ def adam_first_step(log_alpha: float, gradient: float, lr: float, eps: float = 1
     return log_alpha - lr * gradient / (abs(gradient) + eps)
 
 
-@pytest.mark.parametrize("rule", ["acting", "target", "visited"])
-def test_alpha_steps_on_the_entropy_its_rule_names(monkeypatch, rule):
-    """One gradient step: alpha's gradient is H - target_entropy, H from the acting policy on the batch, the soft
-    target, or the softmax the policy acted from on the state it visited."""
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", ent_coef_entropy=rule, seed=0, **SMALL)
+def test_alpha_steps_on_the_acting_entropy(monkeypatch):
+    """One gradient step: alpha's gradient is H - target_entropy, H the acting policy's on the batch's states."""
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", seed=0, **SMALL)
     model.learn(model.learning_starts + 10)
     # A fresh optimizer, so that the step is Adam's first: its size is then the learning rate (train() sets it).
     model.ent_coef_optimizer = th.optim.Adam([model.log_ent_coef])
     seen: dict[str, th.Tensor] = {}
-    policy_entropy, soft_target, sample = model.policy_entropy, model.soft_target, model.particles.sample
+    policy_entropy = model.policy_entropy
 
     def acting(observations):
         seen["acting"] = policy_entropy(observations)
         return seen["acting"]
 
-    def target(*args, **kwargs):
-        targets, seen["target"] = soft_target(*args, **kwargs)
-        return targets, seen["target"]
-
-    def particles(*args, **kwargs):
-        seen["particles"], noise = sample(*args, **kwargs)
-        return seen["particles"], noise
-
     monkeypatch.setattr(model, "policy_entropy", acting)
-    monkeypatch.setattr(model, "soft_target", target)
-    alpha = model.policy.ent_coef_tensor.item()
     log_alpha = model.log_ent_coef.item()
-    if rule == "visited":
-        # One action in the rollout, as collect_rollouts takes it: the softmax it is drawn from is recorded.
-        state = th.as_tensor(model._last_obs)
-        monkeypatch.setattr(model.particles, "sample", particles)
-        model._sample_action(model.learning_starts, None, 1)
-        monkeypatch.setattr(model.particles, "sample", sample)
     model.train(1, batch_size=32)
-    if rule == "acting":
-        entropy = seen["acting"].item()
-    elif rule == "target":
-        # The rule adds no evaluation: the acting policy is not evaluated, and the entropy is the target softmax's.
-        assert "acting" not in seen and model._entropy_evaluator is None
-        entropy = softmax_entropy_by_hand(seen["target"], alpha)
-    else:
-        # Nor does this one: the entropy is that of the softmax over the particles drawn for the visited state.
-        assert "acting" not in seen and model._entropy_evaluator is None and model._visited_entropies == []
-        with th.no_grad():
-            features = model.critic.extract_features(state, model.critic.features_extractor)
-            q_values = model.critic.q_particles(features, seen["particles"][0]).mean(dim=0)
-        entropy = softmax_entropy_by_hand(q_values, alpha)
+    entropy = seen["acting"].item()
     gradient = entropy - model.target_entropy_value
     assert model.log_ent_coef.grad.item() == pytest.approx(gradient, rel=1e-5, abs=1e-6)
     lr = model.ent_coef_optimizer.param_groups[0]["lr"]
     assert model.log_ent_coef.item() == pytest.approx(adam_first_step(log_alpha, gradient, lr), abs=1e-6)
     assert model.logger.name_to_value["train/ent_coef_loss"] == pytest.approx(log_alpha * gradient, rel=1e-5, abs=1e-6)
-
-
-def test_alpha_waits_for_an_action_from_the_softmax_with_the_visited_rule():
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", ent_coef_entropy="visited", seed=0, **SMALL)
-    # Warm-up actions are not drawn from the softmax: nothing is recorded, and alpha does not move.
-    model.learn(model.learning_starts)
-    assert model._visited_entropies == []
-    log_alpha = model.log_ent_coef.item()
-    model.train(2, batch_size=32)
-    assert model.log_ent_coef.item() == log_alpha
-    # An action of the rollout records one entropy per state (one env here); predict() outside it records none.
-    model._sample_action(model.learning_starts, None, 1)
-    model.predict(model.observation_space.sample(), deterministic=False)
-    assert [entropies.shape for entropies in model._visited_entropies] == [(1,)]
-
-
-@pytest.mark.slow
-def test_alpha_settles_where_the_visited_entropy_meets_its_target(monkeypatch):
-    # Each step records one state's entropy, so one run's last 500 steps still wander: the mean of three seeds.
-    settled = []
-    for seed in range(3):
-        model = SAP(
-            "MlpPolicy", "Pendulum-v1", ent_coef="auto", ent_coef_entropy="visited", target_entropy=1.0, seed=seed, **SMALL
-        )
-        taken, take = [], model._take_visited_entropy
-        monkeypatch.setattr(model, "_take_visited_entropy", lambda taken=taken, take=take: taken.append(h := take()) or h)
-        model.learn(2500)
-        # The entropy the policy acted from, over its last 500 steps.
-        settled.append(th.stack(taken[-500:]).mean().item())
-    assert np.mean(settled) == pytest.approx(1.0, abs=0.35)
-
-
-@pytest.mark.slow
-def test_alpha_settles_where_the_soft_targets_entropy_meets_its_target():
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", ent_coef_entropy="target", target_entropy=1.0, seed=0, **SMALL)
-    model.learn(2500)
-    assert model.logger.name_to_value["train/target_softmax_entropy"] == pytest.approx(1.0, abs=0.35)
-
-
-def test_the_rule_of_a_fixed_alpha_meets_no_combination_check():
-    # A fixed alpha tracks no entropy, so the target rule and a target subset do not contradict each other.
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.3, ent_coef_entropy="target", target_subset=4, **SMALL)
-    assert model.log_ent_coef is None and model.target_subset == 4
-
-
-@pytest.mark.parametrize("rule", ["target", "visited"])
-def test_the_entropy_rule_is_saved(tmp_path, rule):
-    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef_entropy=rule, seed=0, **SMALL)
-    model.save(tmp_path / "model.zip")
-    loaded = SAP.load(tmp_path / "model.zip")
-    assert loaded.ent_coef_entropy == rule and loaded._entropy_evaluator is None
-    # What the visited rule records is rebuilt empty, not saved.
-    assert loaded._visited_entropies == ([] if rule == "visited" else None)

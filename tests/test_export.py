@@ -20,7 +20,9 @@ def model(request) -> SAP:
     # Asymmetric bounds, so that the rescaling to the env's action space is checked too.
     env = IdentityEnvBox(low=-0.5, high=3.0, ep_length=20)
     n_critics, refine_steps = request.param
-    kwargs = dict(n_particles=12, n_critics=n_critics, refine_steps=refine_steps, learning_starts=20, seed=n_critics)
+    kwargs = dict(
+        learning_starts=20, seed=n_critics, policy_kwargs=dict(n_particles=12, n_critics=n_critics, refine_steps=refine_steps)
+    )
     sap = SAP("MlpPolicy", env, **kwargs)
     sap.learn(120)
     return sap
@@ -66,6 +68,6 @@ def test_torchscript_loads_without_the_package(model, tmp_path):
 
 
 def test_dict_observations_are_refused(tmp_path):
-    model = SAP("MultiInputPolicy", SimpleMultiObsEnv(discrete_actions=False), n_particles=4)
+    model = SAP("MultiInputPolicy", SimpleMultiObsEnv(discrete_actions=False), policy_kwargs=dict(n_particles=4))
     with pytest.raises(ValueError, match="observation_space"):
         export_onnx(model, tmp_path / "dict.onnx")

@@ -1,9 +1,8 @@
 """Each fast path of the soft target computes the same function as the reference path."""
 
-import math
-
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3.common.envs import IdentityEnvBox
 
 from sb3_sap import SAP
@@ -13,14 +12,13 @@ from sb3_sap.sap.policies import soft_value
 def trained_model(**kwargs) -> SAP:
     env = IdentityEnvBox(low=-1.0, high=1.0, ep_length=20)
     params = dict(
-        n_particles=16,
         learning_starts=10,
         batch_size=32,
-        policy_kwargs=dict(net_arch=[64, 48, 32]),
+        policy_kwargs=dict(net_arch=[64, 48, 32], n_particles=16),
         seed=0,
         target_precision="float32",
     )
-    model = SAP("MlpPolicy", env, **{**params, **kwargs})
+    model = SAP("MlpPolicy", env, **sap_kwargs(params, kwargs))
     model.learn(60)
     return model
 
@@ -42,7 +40,7 @@ def model_target(model: SAP, data, noise: th.Tensor) -> th.Tensor:
 
 
 def test_default_target_path_is_bitwise_the_reference():
-    model = trained_model(n_critics=2)
+    model = trained_model(policy_kwargs=dict(n_critics=2))
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
     assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
@@ -66,7 +64,7 @@ def reference_q(model: SAP, data, noise: th.Tensor) -> th.Tensor:
 
 
 def test_bf16_target_is_within_its_stated_tolerance():
-    model = trained_model(target_precision="bfloat16", n_critics=2)
+    model = trained_model(target_precision="bfloat16", policy_kwargs=dict(n_critics=2))
     data = model.replay_buffer.sample(32)
     noise = th.randn(16, 1)
     target = model_target(model, data, noise)
@@ -74,7 +72,7 @@ def test_bf16_target_is_within_its_stated_tolerance():
     assert_bf16_close(target, expected, reference_q(model, data, noise))
     assert not th.equal(target, expected)  # it really ran in bfloat16
     # The check can fail: with another critic's weights in the bfloat16 copy, the target is far outside it.
-    other = trained_model(target_precision="bfloat16", n_critics=2, seed=1)
+    other = trained_model(target_precision="bfloat16", seed=1, policy_kwargs=dict(n_critics=2))
     with th.no_grad():
         for copy, wrong in zip(model.target_evaluator._copies, other.target_evaluator._copies, strict=True):
             copy.copy_(wrong)
@@ -96,9 +94,9 @@ def test_bf16_copy_is_refreshed_by_every_polyak_update():
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
-    from sb3_sap.sap.particle_q import ParticleQEvaluator
+    from sb3_sap.sap.fast import ParticleQEvaluator
 
-    model = trained_model(n_critics=n_critics, policy_kwargs=dict(net_arch=[40, 30, 20]))
+    model = trained_model(policy_kwargs=dict(net_arch=[40, 30, 20], n_critics=n_critics))
     evaluator = ParticleQEvaluator(model.critic)
     features = th.randn(17, 1)
     particles = th.rand(16, 1) * 2 - 1
@@ -114,76 +112,40 @@ def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
 def test_bf16_blocks_do_not_change_the_values(monkeypatch, block_bytes):
     """Blocking only reorders memory traffic: one state per block, a few, or all at once give the same Q (up to the
     float32 rounding of the last layer, whose product may sum in another order for another number of rows)."""
-    from sb3_sap.sap import particle_q
+    from sb3_sap.sap import fast
 
-    model = trained_model(target_precision="bfloat16", n_critics=2)
+    model = trained_model(target_precision="bfloat16", policy_kwargs=dict(n_critics=2))
     features = th.randn(37, 1)
     particles = th.rand(16, 1) * 2 - 1
     expected = model.target_evaluator(features, particles)
-    monkeypatch.setattr(particle_q, "BLOCK_BYTES", block_bytes)
+    monkeypatch.setattr(fast, "BLOCK_BYTES", block_bytes)
     th.testing.assert_close(model.target_evaluator(features, particles), expected, rtol=1e-6, atol=1e-7)
-
-
-def test_subset_target_is_the_reference_on_the_subset_plus_log_n_over_k():
-    model = trained_model(target_subset=5, ent_coef=0.3)
-    data = model.replay_buffer.sample(8)
-    noise = th.randn(16, 1)
-    th.manual_seed(11)
-    with th.no_grad():
-        target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, model.gamma, noise=noise)
-    th.manual_seed(11)
-    subset = th.randperm(16)[:5]
-    with th.no_grad():
-        features = model.critic_target.extract_features(data.next_observations, model.critic_target.features_extractor)
-        actions, _ = model.particles.sample(target=True, noise=noise)
-        # The soft target takes the minimum over the critics.
-        q_values = model.critic_target.q_particles(features, actions[subset]).min(dim=0).values
-        value = 0.3 * th.logsumexp(q_values / 0.3, dim=-1) + 0.3 * math.log(16 / 5)
-        expected = data.rewards + (1 - data.dones) * model.gamma * value.unsqueeze(-1)
-    th.testing.assert_close(target, expected, rtol=1e-6, atol=1e-6)
-
-
-def test_full_subset_is_the_exact_target():
-    model = trained_model(target_subset=16)
-    data = model.replay_buffer.sample(8)
-    noise = th.randn(16, 1)
-    assert th.equal(model_target(model, data, noise), reference_target(model, data, noise))
-
-
-@pytest.mark.slow
-def test_compiled_target_matches_the_reference():
-    model = trained_model(compile_target=True)
-    data = model.replay_buffer.sample(32)
-    noise = th.randn(16, 1)
-    # Inductor fuses and reorders float32 arithmetic, so this path is close, not bitwise.
-    th.testing.assert_close(model_target(model, data, noise), reference_target(model, data, noise), rtol=1e-5, atol=1e-5)
 
 
 @pytest.mark.parametrize(
     "kwargs, match",
     [
         (dict(target_precision="float16"), "target_precision"),
-        (dict(target_subset=0), "target_subset"),
-        (dict(target_subset=200), "target_subset"),
+        (dict(target_precision=None), "target_precision"),
     ],
 )
 def test_bad_fast_path_options(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        SAP("MlpPolicy", "Pendulum-v1", n_particles=16, **kwargs)
+        SAP("MlpPolicy", "Pendulum-v1", **kwargs, policy_kwargs=dict(n_particles=16))
 
 
 def test_fast_path_models_save_and_load(tmp_path):
-    model = trained_model(target_precision="bfloat16", target_subset=8)
+    model = trained_model(target_precision="bfloat16")
     model.save(tmp_path / "fast.zip")
     loaded = SAP.load(tmp_path / "fast.zip", env=model.get_env())
-    assert loaded.target_precision == "bfloat16" and loaded.target_subset == 8
+    assert loaded.target_precision == "bfloat16" and loaded.target_evaluator.precision == "bfloat16"
     loaded.learn(20, reset_num_timesteps=False)
 
 
 def test_fused_polyak_update_is_bitwise_sb3s():
     from stable_baselines3.common.utils import polyak_update
 
-    from sb3_sap.sap.utils import fused_polyak_update
+    from sb3_sap.sap.fast import fused_polyak_update
 
     th.manual_seed(0)
     params = [th.randn(40, 30), th.randn(30), th.randn(7, 1)]
@@ -195,18 +157,3 @@ def test_fused_polyak_update_is_bitwise_sb3s():
     assert all(th.equal(a, b) for a, b in zip(targets, expected, strict=True))
     with pytest.raises(ValueError, match="length"):
         fused_polyak_update(params, targets[:2], 0.5)
-
-
-@pytest.mark.slow
-def test_compiled_bf16_target_is_within_the_bf16_tolerance():
-    model = trained_model(target_precision="bfloat16", compile_target=True)
-    data = model.replay_buffer.sample(32)
-    noise = th.randn(16, 1)
-    expected = reference_target(model, data, noise)
-    assert_bf16_close(model_target(model, data, noise), expected, reference_q(model, data, noise))
-    with th.no_grad():
-        model.critic_target.heads[0][1].weight.mul_(-1.0)  # a hidden layer: its copy keeps the old weights until a sync
-    with pytest.raises(AssertionError, match="max"):
-        assert_bf16_close(
-            model_target(model, data, noise), reference_target(model, data, noise), reference_q(model, data, noise)
-        )

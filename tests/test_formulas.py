@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3.common.envs import IdentityEnvBox
 from torch import nn
 
@@ -25,12 +26,11 @@ from sb3_sap.sap.policies import soft_value, softmax_entropy
 
 def make_model(**kwargs) -> SAP:
     env = IdentityEnvBox(low=-2.0, high=2.0, ep_length=20)
-    defaults = dict(n_particles=7, learning_starts=0, batch_size=5, policy_kwargs=dict(net_arch=[16, 8]), seed=3)
+    defaults = dict(learning_starts=0, batch_size=5, policy_kwargs=dict(net_arch=[16, 8], n_particles=7), seed=3)
     # The paper's policy (test_refinement.py checks refinement on top of it), on the exact path (test_fast_paths.py
     # checks the others against it).
-    defaults |= dict(refine_steps=0, particle_init_range=1.0, target_precision="float32")
-    defaults.update(kwargs)
-    return SAP("MlpPolicy", env, **defaults)
+    paper_policy = dict(target_precision="float32", policy_kwargs=dict(refine_steps=0, particle_init_range=1.0))
+    return SAP("MlpPolicy", env, **sap_kwargs(defaults, paper_policy, kwargs))
 
 
 def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
@@ -75,19 +75,19 @@ def test_softmax_entropy_matches_its_definition():
 
 
 def test_soft_target_matches_reference():
-    model = make_model(n_critics=1, ent_coef=0.3)
+    model = make_model(ent_coef=0.3, policy_kwargs=dict(n_critics=1))
     model.learn(40)
     data = model.replay_buffer.sample(6)
     # IdentityEnvBox never terminates, so the done = 1 rows are set here: both kinds of row, for sure.
     dones = th.tensor([[0.0], [1.0], [0.0], [1.0], [1.0], [0.0]])
-    noise = th.randn(model.n_particles, 1)
+    noise = th.randn(model.policy.n_particles, 1)
     with th.no_grad():
         target, _ = model.soft_target(data.rewards, dones, data.next_observations, model.gamma, noise=noise)
         particles = model.particles
         expected = []
         for b in range(6):
             q = []
-            for i in range(model.n_particles):
+            for i in range(model.policy.n_particles):
                 action = th.clamp(particles.target_means[i] + particles.target_stds[i] * noise[i], -1, 1)
                 q.append(q_concat(model.critic_target, 0, data.next_observations[b : b + 1], action[None]).item())
             v = 0.3 * math.log(sum(math.exp(x / 0.3) for x in q))
@@ -97,20 +97,18 @@ def test_soft_target_matches_reference():
     assert th.equal(target[dones == 1], data.rewards[dones == 1])
 
 
-@pytest.mark.parametrize("use_target_particles", [True, False])
-def test_soft_target_uses_the_chosen_particle_set(use_target_particles):
-    model = make_model(use_target_particles=use_target_particles, n_critics=2, ent_coef=0.2)
+def test_soft_target_draws_the_target_particles():
+    model = make_model(ent_coef=0.2, policy_kwargs=dict(n_critics=2))
     model.learn(40)
     with th.no_grad():
-        # Move the online particles away from their target copies, so the two choices differ.
+        # Move the online particles away from their target copies, so that a draw of the online ones would differ.
         model.particles.means.mul_(-0.5)
     data = model.replay_buffer.sample(4)
-    noise = th.randn(model.n_particles, 1)
+    noise = th.randn(model.policy.n_particles, 1)
     with th.no_grad():
         target, _ = model.soft_target(data.rewards, data.dones, data.next_observations, 0.9, noise=noise)
         p = model.particles
-        means, stds = (p.target_means, p.target_stds) if use_target_particles else (p.means, p.stds)
-        actions = th.clamp(means + stds * noise, -1, 1)
+        actions = th.clamp(p.target_means + p.target_stds * noise, -1, 1)
         expected = []
         for b in range(4):
             q = [
@@ -124,12 +122,12 @@ def test_soft_target_uses_the_chosen_particle_set(use_target_particles):
 
 def acting_q(model: SAP, obs: th.Tensor, action: th.Tensor) -> float:
     """The Q that acting ranks particles by: the mean over the critics."""
-    return float(np.mean([q_concat(model.critic, k, obs, action).item() for k in range(model.n_critics)]))
+    return float(np.mean([q_concat(model.critic, k, obs, action).item() for k in range(model.policy.n_critics)]))
 
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_deterministic_predict_is_argmax_q_of_the_means(n_critics):
-    model = make_model(n_critics=n_critics)
+    model = make_model(policy_kwargs=dict(n_critics=n_critics))
     obs = np.linspace(-2, 2, 11, dtype=np.float32)[:, None]
     actions, _ = model.predict(obs, deterministic=True)
     means = model.particles.means.detach()
@@ -142,7 +140,7 @@ def test_deterministic_predict_is_argmax_q_of_the_means(n_critics):
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_stochastic_predict_samples_the_softmax_policy(n_critics):
-    model = make_model(n_particles=4, ent_coef=0.05, n_critics=n_critics)
+    model = make_model(ent_coef=0.05, policy_kwargs=dict(n_particles=4, n_critics=n_critics))
     with th.no_grad():
         model.particles.means.copy_(th.tensor([[-0.9], [-0.3], [0.2], [0.8]]))
         # Zero stds make every particle a single action, so each action names its particle.
@@ -163,7 +161,7 @@ def test_stochastic_predict_samples_the_softmax_policy(n_critics):
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_weighted_particle_gradient_is_eq_7_and_8(n_critics):
-    model = make_model(n_critics=n_critics, ent_coef=0.4, n_particles=5)
+    model = make_model(ent_coef=0.4, policy_kwargs=dict(n_critics=n_critics, n_particles=5))
     model.learn(30)
     obs = model.replay_buffer.sample(6).observations
     p = model.particles
@@ -205,7 +203,7 @@ def test_weighted_particle_gradient_is_eq_7_and_8(n_critics):
 
 @pytest.mark.parametrize("n_critics", [1, 2])
 def test_naive_particle_gradient_is_the_plain_q_gradient(n_critics):
-    model = make_model(particle_update="naive", n_particles=5, n_critics=n_critics)
+    model = make_model(particle_update="naive", policy_kwargs=dict(n_particles=5, n_critics=n_critics))
     model.learn(30)
     obs = model.replay_buffer.sample(4).observations
     p = model.particles
@@ -218,14 +216,15 @@ def test_naive_particle_gradient_is_the_plain_q_gradient(n_critics):
     for s in obs:
         actions = (p.means + p.stds * noise).detach().requires_grad_(True)
         # The mean over the critics, as in the weighted update.
-        q = sum(q_concat(model.critic, k, s[None], a[None]) for a in actions for k in range(model.n_critics)) / model.n_critics
+        n_critics = model.policy.n_critics
+        q = sum(q_concat(model.critic, k, s[None], a[None]) for a in actions for k in range(n_critics)) / n_critics
         (grad_a,) = th.autograd.grad(q.sum(), actions)
         expected += grad_a
     th.testing.assert_close(p.means.grad, expected, rtol=1e-4, atol=1e-6)
 
 
 def test_particle_gradient_vanishes_where_the_clip_is_active():
-    model = make_model(n_particles=3)
+    model = make_model(policy_kwargs=dict(n_particles=3))
     p = model.particles
     with th.no_grad():
         p.means.copy_(th.tensor([[0.95], [0.0], [-0.95]]))
@@ -255,7 +254,7 @@ def particle_set(model: SAP) -> list[th.Tensor]:
 
 def test_target_particles_are_polyak_averaged_after_each_particle_step():
     tau = 0.25  # far from 0 and 1, so that neither "no update" nor "copy" passes
-    model = make_model(tau=tau, particle_update_interval=1, resampling="none", n_particles=5)
+    model = make_model(tau=tau, particle_update_interval=1, resampling="none", policy_kwargs=dict(n_particles=5))
     model.learn(20)
     p = model.particles
     for _ in range(3):
@@ -285,7 +284,9 @@ def test_particles_change_only_at_multiples_of_the_particle_update_interval(inte
 
 def test_training_keeps_the_particles_in_their_bounds():
     # A particle learning rate of 1000 throws every Adam step far out of the box and the std range.
-    model = make_model(particle_learning_rate=1e3, particle_update_interval=1, sigma_max=0.05, resampling="none")
+    model = make_model(
+        particle_learning_rate=1e3, particle_update_interval=1, resampling="none", policy_kwargs=dict(sigma_max=0.05)
+    )
     model.learn(60)
     means, stds = model.particles.means.detach(), model.particles.stds.detach()
     assert (stds >= 0).all() and (stds <= 0.05).all()
@@ -335,7 +336,7 @@ def test_random_resampling_matches_the_sweep(seed):
 
 
 def test_resample_random_moves_one_of_each_close_pair_and_overwrites_targets():
-    model = make_model(n_particles=4, sigma_max=0.2)
+    model = make_model(policy_kwargs=dict(n_particles=4, sigma_max=0.2))
     p = model.particles
     start = th.tensor([[0.5], [0.52], [-0.5], [-0.9]])
     with th.no_grad():
@@ -384,7 +385,7 @@ def test_dpp_select_matches_brute_force_determinants():
 
 
 def test_resample_dpp_spreads_the_crowded_particles():
-    model = make_model(n_particles=5, resampling="dpp")
+    model = make_model(resampling="dpp", policy_kwargs=dict(n_particles=5))
     p = model.particles
     with th.no_grad():
         p.means.copy_(th.tensor([[0.1], [0.11], [0.12], [-0.6], [0.7]]))
@@ -399,7 +400,7 @@ def test_resample_dpp_spreads_the_crowded_particles():
 
 @pytest.mark.parametrize("n_critics", [1, 3])
 def test_factorised_q_is_the_concatenated_q(n_critics):
-    model = make_model(n_critics=n_critics, n_particles=9)
+    model = make_model(policy_kwargs=dict(n_critics=n_critics, n_particles=9))
     obs = th.randn(13, 1)
     particles = th.rand(9, 1) * 2 - 1
     features = model.critic.extract_features(obs, model.critic.features_extractor)
@@ -463,10 +464,10 @@ def test_auto_d_min_is_the_default_on_six_dimensions_and_follows_n_and_d():
 
 
 def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path, monkeypatch):
-    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, learning_starts=20, batch_size=16,
-                particle_update_interval=5, policy_kwargs=dict(net_arch=[16]))  # fmt: skip
+    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", learning_starts=20, batch_size=16,
+                particle_update_interval=5, policy_kwargs=dict(net_arch=[16], n_particles=16))  # fmt: skip
     # It scales with particle_init_range.
-    assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1) * model.particle_init_range)
+    assert model.d_min == "auto" and model.d_min_ == pytest.approx(auto_d_min(16, 1) * model.policy.particle_init_range)
     # The logged count is of the set the re-draw sees, before it: record that set at each re-draw.
     before_redraw = []
     resample = model.particles.resample_
@@ -500,7 +501,7 @@ def test_means_start_and_are_redrawn_inside_the_init_range(resampling):
 
 
 def test_d_min_auto_scales_with_the_init_range():
-    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", n_particles=16, particle_init_range=0.5)
+    model = SAP("MlpPolicy", "Pendulum-v1", d_min="auto", policy_kwargs=dict(n_particles=16, particle_init_range=0.5))
     assert model.d_min_ == pytest.approx(0.5 * auto_d_min(16, 1))
     assert model.particles.means.abs().max() <= 0.5
-    assert SAP("MlpPolicy", "Pendulum-v1", d_min=0.3, particle_init_range=0.5).d_min_ == 0.3
+    assert SAP("MlpPolicy", "Pendulum-v1", d_min=0.3, policy_kwargs=dict(particle_init_range=0.5)).d_min_ == 0.3

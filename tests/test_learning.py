@@ -19,6 +19,6 @@ def test_the_default_entry_reaches_minus_10_on_reacher_within_5k_steps():
     # Reacher-v4 has no entry of its own: it gets the defaults. It rewards a precise action for each state (where the
     # target is, minus the control cost), which the shared particles alone do not give; the refinement does.
     params, _ = sap_hyperparams("Reacher-v4", learning_starts=500)
-    assert params["refine_steps"] > 0
+    assert params["policy_kwargs"]["refine_steps"] > 0
     result = train_and_evaluate("Reacher-v4", params, 5_000, seed=0, n_eval_episodes=10)
     assert result.mean_return >= -10, f"mean deterministic return {result.mean_return:.1f} < -10 after 5,000 steps"

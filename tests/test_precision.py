@@ -1,19 +1,18 @@
-"""target_precision="auto": the rule that picks the soft target's precision, its persistence, and compile's fallback."""
-
-import warnings
+"""target_precision="auto": the rule that picks the soft target's precision, and its persistence."""
 
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3.common.envs import IdentityEnvBox
 
 from sb3_sap import SAP
-from sb3_sap.sap import precision
+from sb3_sap.sap import fast as precision
 
-SMALL = dict(n_particles=8, learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+SMALL = dict(learning_starts=10, batch_size=16, policy_kwargs=dict(net_arch=[32, 32], n_particles=8), seed=0)
 
 
 def small_sap(**kwargs) -> SAP:
-    return SAP("MlpPolicy", IdentityEnvBox(low=-1.0, high=1.0, ep_length=20), **{**SMALL, **kwargs})
+    return SAP("MlpPolicy", IdentityEnvBox(low=-1.0, high=1.0, ep_length=20), **sap_kwargs(SMALL, kwargs))
 
 
 def fake_amx(monkeypatch: pytest.MonkeyPatch, available: bool) -> None:
@@ -61,36 +60,16 @@ def test_auto_says_what_it_chose(capsys):
 
 
 def test_a_saved_auto_model_keeps_its_resolved_precision(monkeypatch, tmp_path):
-    fake_amx(monkeypatch, True)
-    monkeypatch.setattr(precision, "fused_linear_relu_available", lambda device: True)
+    # The rule sees AMX; the evaluator runs the bfloat16 path that this CPU has.
+    monkeypatch.setattr(precision, "fast_bfloat16", lambda device: (True, "CPU with AMX"))
     model = small_sap()
     model.learn(30)
     assert model.target_precision_ == "bfloat16"
     model.save(tmp_path / "auto.zip")
     # Loaded where the rule would pick float32, it still runs as it was trained.
-    fake_amx(monkeypatch, False)
+    monkeypatch.setattr(precision, "fast_bfloat16", lambda device: (False, "CPU without AMX"))
     assert small_sap().target_precision_ == "float32"
     loaded = SAP.load(tmp_path / "auto.zip", env=model.get_env())
     assert loaded.target_precision == "auto" and loaded.target_precision_ == "bfloat16"
     assert loaded.target_evaluator.precision == "bfloat16"
     loaded.learn(20, reset_num_timesteps=False)
-
-
-@pytest.mark.parametrize("target_precision", ["float32", "bfloat16"])
-def test_a_failing_compile_falls_back_to_eager_with_one_warning(monkeypatch, target_precision):
-    def broken_compile(function, **kwargs):
-        def compiled(*args):
-            raise RuntimeError("no C++ compiler found")
-
-        return compiled
-
-    monkeypatch.setattr(th, "compile", broken_compile)
-    model = small_sap(target_precision=target_precision, compile_target=True)
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        model.learn(60)
-    messages = [str(w.message) for w in caught if issubclass(w.category, RuntimeWarning) and "torch.compile" in str(w.message)]
-    # One warning, not one per call or per compiled function.
-    assert len(messages) == 1, messages
-    assert "no C++ compiler found" in messages[0]
-    assert model._n_updates == 50

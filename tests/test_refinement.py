@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from torch import nn
 
 from sb3_sap import SAP
 from sb3_sap.sap import policies
-from sb3_sap.sap.cpu_acting import CriticArrays, NumpyMeanQ, refine_action, refine_actions_numpy
+from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, refine_action
 from sb3_sap.sap.refinement import autograd_q_and_gradient, refine_actions
 
 
@@ -79,8 +80,8 @@ def acting_q(policy, features):
 )
 def test_the_hand_made_gradient_is_autograds(env_id, net_arch, n_critics, activation_fn):
     # Trained a little, so that some ReLUs are off, and in float64 so that only a wrong formula shows.
-    policy_kwargs = dict(net_arch=net_arch, n_critics=n_critics, activation_fn=activation_fn)
-    model = SAP("MlpPolicy", env_id, n_particles=8, learning_starts=0, policy_kwargs=policy_kwargs, seed=0)
+    policy_kwargs = dict(net_arch=net_arch, activation_fn=activation_fn, n_critics=n_critics)
+    model = SAP("MlpPolicy", env_id, learning_starts=0, policy_kwargs={**policy_kwargs, "n_particles": 8}, seed=0)
     model.learn(200)
     critic = model.policy.critic.double()
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(64)]), dtype=th.float64)
@@ -114,11 +115,12 @@ def test_the_numpy_refinement_is_the_torch_one(net_arch, n_critics):
             features = critic.extract_features(observation, critic.features_extractor)
             action = th.as_tensor(rng.uniform(-1, 1, size=(1, 2)), dtype=th.float32)
             assert arrays.applies(action)
-            q, gradient = NumpyMeanQ(arrays.views(), features)(action.numpy())
+            mean_q = NumpyMeanQ(arrays, features)
+            q, activations = mean_q.forward(action.numpy()[0])
             q_reference, gradient_reference = critic.mean_q_and_gradient(features)(action)
-            np.testing.assert_allclose(q, q_reference.numpy(), rtol=1e-5, atol=1e-6)
-            np.testing.assert_allclose(gradient, gradient_reference.numpy(), rtol=1e-4, atol=1e-6)
-            refined = refine_actions_numpy(arrays.views(), features, action, 6, 0.3)
+            np.testing.assert_allclose(q, q_reference.numpy()[0], rtol=1e-5, atol=1e-6)
+            np.testing.assert_allclose(mean_q.gradient(activations), gradient_reference.numpy()[0], rtol=1e-4, atol=1e-6)
+            refined = th.from_numpy(refine_action(mean_q, action.numpy()[0], 6, 0.3)[None])
             reference = refine_actions(critic.mean_q_and_gradient(features), action, 6, 0.3)
             parted += not same_climb(refined, reference, critic.mean_q_and_gradient(features))
             assert not th.equal(refined, action)
@@ -131,7 +133,7 @@ def test_the_numpy_refinement_is_the_torch_one(net_arch, n_critics):
 
 
 def test_one_state_is_refined_in_numpy(monkeypatch):
-    model = small_model(refine_steps=5, refine_step_size=0.2)
+    model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.2))
     model.learn(64)
     calls = []
     monkeypatch.setattr(policies, "refine_action", lambda *args: calls.append(args) or refine_action(*args))
@@ -150,7 +152,7 @@ def test_one_state_is_refined_in_numpy(monkeypatch):
 @pytest.mark.parametrize("deterministic", [True, False])
 def test_one_state_acts_in_numpy_as_the_batched_path_does(monkeypatch, deterministic):
     # Short steps keep the climbs inside the box, where the clip does not hide the noise.
-    model = small_model(refine_steps=5, refine_step_size=0.02, n_particles=6)
+    model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.02, n_particles=6))
     model.learn(64)
     policy = model.policy
     model.observation_space.seed(0)
@@ -181,7 +183,7 @@ def test_one_state_acts_in_numpy_as_the_batched_path_does(monkeypatch, determini
 
 
 def test_one_state_acts_on_weights_that_replaced_the_critics():
-    model, other = small_model(refine_steps=5), small_model(refine_steps=5, seed=1)
+    model, other = small_model(policy_kwargs=dict(refine_steps=5)), small_model(seed=1, policy_kwargs=dict(refine_steps=5))
     model.observation_space.seed(0)
     observations = [model.observation_space.sample() for _ in range(8)]
     before = [model.predict(observation, deterministic=True)[0] for observation in observations]  # views made here
@@ -197,12 +199,12 @@ def test_one_state_acts_on_weights_that_replaced_the_critics():
 
 
 def small_model(**kwargs) -> SAP:
-    kwargs = {"n_particles": 8, "learning_starts": 0, "policy_kwargs": dict(net_arch=[32, 32]), "seed": 0, **kwargs}
-    return SAP("MlpPolicy", "Pendulum-v1", **kwargs)
+    defaults = {"learning_starts": 0, "policy_kwargs": dict(net_arch=[32, 32], n_particles=8), "seed": 0}
+    return SAP("MlpPolicy", "Pendulum-v1", **sap_kwargs(defaults, kwargs))
 
 
 def test_the_policy_refines_the_chosen_particle():
-    model = small_model(refine_steps=5, refine_step_size=0.2)
+    model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.2))
     policy = model.policy
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
     with th.no_grad():
@@ -232,18 +234,16 @@ def test_the_policy_refines_the_chosen_particle():
     assert not th.allclose(stochastic, sampled)
 
 
-def test_refinement_settings_have_one_home():
+def test_refinement_settings_are_the_policys_and_are_checked():
     model = small_model(policy_kwargs=dict(net_arch=[32], refine_steps=3))
-    assert model.refine_steps == 3 and model.policy.refine_steps == 3 and model.policy.refine_step_size == 0.1
-    with pytest.raises(ValueError, match=r"refine_steps=2 and policy_kwargs\['refine_steps'\]=3 disagree"):
-        small_model(refine_steps=2, policy_kwargs=dict(net_arch=[32], refine_steps=3))
+    assert model.policy.refine_steps == 3 and model.policy.refine_step_size == 0.1
     for bad in ({"refine_steps": -1}, {"refine_steps": 1.5}, {"refine_step_size": 0.0}):
-        with pytest.raises(ValueError, match=next(iter(bad))):
-            small_model(**bad)
+        with pytest.raises(ValueError, match=rf"policy_kwargs\['{next(iter(bad))}'\]"):
+            small_model(policy_kwargs=bad)
 
 
 def test_a_refining_model_saves_and_loads(tmp_path):
-    model = small_model(refine_steps=4, refine_step_size=0.05)
+    model = small_model(policy_kwargs=dict(refine_steps=4, refine_step_size=0.05))
     model.learn(64)
     model.save(tmp_path / "sap.zip")
     loaded = SAP.load(tmp_path / "sap.zip")
@@ -257,7 +257,7 @@ def test_a_refining_model_saves_and_loads(tmp_path):
 def test_export_refines_as_predict_does_and_refuses_a_critic_it_cannot_differentiate():
     from sb3_sap.export import DeterministicParticleActor
 
-    model = small_model(refine_steps=2)
+    model = small_model(policy_kwargs=dict(refine_steps=2))
     model.learn(64)
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(8)]))
     with th.no_grad():
@@ -268,7 +268,7 @@ def test_export_refines_as_predict_does_and_refuses_a_critic_it_cannot_different
     with th.no_grad():
         unrefined = DeterministicParticleActor(model.policy)(observations).numpy()
     assert not np.allclose(exported, unrefined)
-    tanh = small_model(refine_steps=2, policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh))
+    tanh = small_model(policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh, refine_steps=2))
     with pytest.raises(ValueError, match="refine_steps=2"):
         DeterministicParticleActor(tanh.policy)
     tanh.policy.refine_steps = 0
@@ -278,14 +278,14 @@ def test_export_refines_as_predict_does_and_refuses_a_critic_it_cannot_different
 def test_acting_switches_between_inference_mode_and_autograd():
     # A ReLU critic, or no refinement, acts in inference mode; refining a Tanh critic needs autograd. The
     # evaluator's buffers follow the mode, so turning refinement on and off between calls works either way.
-    model = small_model(refine_steps=0, policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh))
+    model = small_model(policy_kwargs=dict(net_arch=[32], activation_fn=nn.Tanh, refine_steps=0))
     observation = model.observation_space.sample()
     for refine_steps in (0, 2, 0):
         model.policy.refine_steps = refine_steps
         for deterministic in (True, False):
             model.predict(observation, deterministic=deterministic)
     # What _predict returns is an ordinary tensor: a caller may feed it to a computation that autograd tracks.
-    relu = small_model(refine_steps=2)
+    relu = small_model(policy_kwargs=dict(refine_steps=2))
     observations = th.as_tensor(np.stack([observation] * 3))
     actions = relu.policy._predict(observations, deterministic=True)
     assert not actions.is_inference()

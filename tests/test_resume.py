@@ -7,20 +7,21 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3.common.envs import IdentityEnvBox
 
 from sb3_sap import SAP
-from sb3_sap.sap.ent_coef import ENT_COEF_BOUNDS
+from sb3_sap.sap.checks import ENT_COEF_BOUNDS
 from sb3_sap.sap.policies import soft_value
 
 SMALL = dict(
-    n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5
+    learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32], n_particles=8), particle_update_interval=5
 )
 
 
 def trained(env="Pendulum-v1", steps: int = 400, **kwargs) -> SAP:
     """A model whose alpha has moved far from 1 (it starts at 0.05), with every optimizer in use."""
-    model = SAP("MlpPolicy", env, **{**SMALL, "ent_coef": "auto_0.05", "seed": 0, **kwargs})
+    model = SAP("MlpPolicy", env, **sap_kwargs(SMALL, {"ent_coef": "auto_0.05", "seed": 0}, kwargs))
     model.learn(steps)
     return model
 
@@ -62,7 +63,7 @@ def collapsing_case() -> tuple[SAP, list[warnings.WarningMessage]]:
     """
     model = SAP(
         "MlpPolicy", "Pendulum-v1", particle_update="naive", resampling="none", learning_rate=2e-2,
-        learning_starts=100, batch_size=32, n_particles=8, sigma_max=1e-9, policy_kwargs=dict(net_arch=[32, 32]), seed=3,
+        learning_starts=100, batch_size=32, policy_kwargs=dict(net_arch=[32, 32], n_particles=8, sigma_max=1e-9), seed=3,
     )  # fmt: skip
     with th.no_grad():
         model.particles.means.fill_(0.3)
@@ -166,7 +167,7 @@ def test_actions_of_any_box_shape(shape, tmp_path):
 def test_bf16_target_equals_the_exact_target_after_load_and_set_parameters(tmp_path):
     model = trained(target_precision="bfloat16")
     observations = model.replay_buffer.sample(64).next_observations
-    noise = th.randn(model.n_particles, 1)
+    noise = th.randn(model.policy.n_particles, 1)
     assert_bf16_close(evaluator_q(model, observations, noise), exact_target_q(model, observations, noise))
 
     model.save(tmp_path / "sap.zip")
@@ -183,7 +184,7 @@ def test_the_bf16_check_fails_with_another_networks_weights():
     model = trained(target_precision="bfloat16")
     other = SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, "target_precision": "bfloat16", "seed": 5})
     observations = model.replay_buffer.sample(64).next_observations
-    noise = th.randn(model.n_particles, 1)
+    noise = th.randn(model.policy.n_particles, 1)
     with th.no_grad():
         for copy, wrong in zip(model.target_evaluator._copies, other.target_evaluator._copies, strict=True):
             copy.copy_(wrong)
@@ -273,7 +274,7 @@ def test_a_non_finite_reward_or_observation_is_named(where, value, bad_at):
 
 
 def test_stochastic_predict_draws_each_row_on_its_own():
-    model = SAP("MlpPolicy", "Pendulum-v1", **{**SMALL, "n_particles": 4, "seed": 0})
+    model = SAP("MlpPolicy", "Pendulum-v1", **sap_kwargs(SMALL, {"policy_kwargs": {"n_particles": 4}, "seed": 0}))
     obs = np.repeat(model.observation_space.sample()[None], 64, axis=0)
     actions, _ = model.predict(obs, deterministic=False)
     # With one draw shared by the call there would be at most 4 distinct actions.
@@ -347,11 +348,11 @@ def test_each_fig2_variant_stays_finite_over_a_long_run(particle_update, resampl
     # lets alpha drift as far as about 100,000 steps at the default would.
     model = SAP(
         "MlpPolicy", "Pendulum-v1", particle_update=particle_update, resampling=resampling, learning_rate=2e-2,
-        learning_starts=500, batch_size=16, n_particles=8, policy_kwargs=dict(net_arch=[16, 16]), seed=11,
+        learning_starts=500, batch_size=16, policy_kwargs=dict(net_arch=[16, 16], n_particles=8), seed=11,
     )  # fmt: skip
     model.learn(8_000)
     assert_sane(model)
-    assert model.particles.stds.min() >= 0 and model.particles.stds.max() <= model.sigma_max
+    assert model.particles.stds.min() >= 0 and model.particles.stds.max() <= model.policy.sigma_max
 
 
 class PointMass(gym.Env):

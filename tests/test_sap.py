@@ -7,6 +7,7 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import sap_kwargs
 from stable_baselines3 import HerReplayBuffer
 from stable_baselines3.common.callbacks import CheckpointCallback, EvalCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -19,12 +20,12 @@ from sb3_sap.sap.checks import check_action_space
 from sb3_sap.sap.particles import ActionParticles
 
 SMALL = dict(
-    n_particles=8, learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32]), particle_update_interval=5
+    learning_starts=50, batch_size=16, policy_kwargs=dict(net_arch=[32, 32], n_particles=8), particle_update_interval=5
 )
 
 
 def small_sap(env="Pendulum-v1", **kwargs) -> SAP:
-    return SAP("MlpPolicy", env, **{**SMALL, **kwargs})
+    return SAP("MlpPolicy", env, **sap_kwargs(SMALL, kwargs))
 
 
 class LastStepEnv(gym.Env):
@@ -190,7 +191,7 @@ def test_logger_records_the_paper_diagnostics(tmp_path):
         "train/particle_mean_distance": (0.0, 2.0),
         "train/particle_close_pairs": (0, 8 * 7 // 2),
         "train/n_resampled": (0, 8),
-        "train/sigma_mean": (0.0, model.sigma_max),
+        "train/sigma_mean": (0.0, model.policy.sigma_max),
         "train/particle_on_bound": (0.0, 1.0),
         "train/particle_mean_rms": (0.0, 1.0),
     }
@@ -236,7 +237,7 @@ def test_save_load_exact(tmp_path):
         for index, state in saved["state"].items():
             for key, value in state.items():
                 assert th.equal(th.as_tensor(value), th.as_tensor(restored["state"][index][key])), (name, key)
-    assert loaded.n_particles == 8 and loaded.d_min == model.d_min and loaded._n_updates == model._n_updates
+    assert loaded.policy.n_particles == 8 and loaded.d_min == model.d_min and loaded._n_updates == model._n_updates
     assert loaded.policy.ent_coef_tensor.item() == model.policy.ent_coef_tensor.item()
     th.testing.assert_close(loaded.log_ent_coef, model.log_ent_coef)
 
@@ -291,27 +292,25 @@ def test_get_set_parameters_and_set_env():
 @pytest.mark.parametrize(
     "kwargs, match",
     [
-        (dict(n_particles=0), "n_particles"),
-        (dict(n_particles=2.5), "n_particles"),
-        (dict(n_particles="many"), "n_particles"),
+        (dict(policy_kwargs=dict(n_particles=0)), "n_particles"),
+        (dict(policy_kwargs=dict(n_particles=2.5)), "n_particles"),
+        (dict(policy_kwargs=dict(n_particles="many")), "n_particles"),
         (dict(d_min="far"), "d_min"),
-        (dict(sigma_max="wide"), "sigma_max"),
-        (dict(target_subset=2.5), "target_subset"),
+        (dict(policy_kwargs=dict(sigma_max="wide")), "sigma_max"),
         (dict(ent_coef=0.0), "ent_coef"),
         (dict(ent_coef=-1.0), "ent_coef"),
         (dict(d_min=-0.1), "d_min"),
-        (dict(sigma_max=0.0), "sigma_max"),
+        (dict(policy_kwargs=dict(sigma_max=0.0)), "sigma_max"),
         (dict(particle_update_interval=0), "particle_update_interval"),
         (dict(particle_update="adam"), "particle_update"),
         (dict(resampling="uniform"), "resampling"),
-        (dict(n_critics=0), "n_critics"),
+        (dict(policy_kwargs=dict(n_critics=0)), "n_critics"),
         (dict(warmup_steps=-1), "warmup_steps"),
         (dict(warmup_steps=0.5), "warmup_steps"),
-        (dict(warmup_actions="gaussian"), "warmup_actions"),
-        (dict(refine_steps="some"), "refine_steps"),
-        (dict(refine_step_size=-0.1), "refine_step_size"),
-        (dict(particle_init_range=0.0), "particle_init_range"),
-        (dict(particle_init_range=1.5), "particle_init_range"),
+        (dict(policy_kwargs=dict(refine_steps="some")), "refine_steps"),
+        (dict(policy_kwargs=dict(refine_step_size=-0.1)), "refine_step_size"),
+        (dict(policy_kwargs=dict(particle_init_range=0.0)), "particle_init_range"),
+        (dict(policy_kwargs=dict(particle_init_range=1.5)), "particle_init_range"),
         # Fixed particles are never re-drawn: the two settings contradict each other.
         (dict(particle_update="none", resampling="random"), "particle_update='none'.*resampling='random'"),
         (dict(particle_update="none", resampling="dpp"), "particle_update='none'.*resampling='dpp'"),
@@ -344,7 +343,7 @@ def test_observation_of_the_wrong_shape_is_refused():
 
 def test_policy_kwargs_of_the_caller_are_not_changed():
     policy_kwargs = dict(net_arch=[16])
-    SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, n_particles=4)
+    SAP("MlpPolicy", "Pendulum-v1", policy_kwargs={**policy_kwargs, "n_particles": 4})
     assert policy_kwargs == dict(net_arch=[16])
 
 
@@ -362,7 +361,7 @@ def test_net_arch_in_sacs_form_shapes_the_critic_and_an_actor_entry_is_refused()
 
 
 def test_q1_forward_is_the_first_critics_q_as_in_sb3():
-    model = small_sap(n_critics=2)
+    model = small_sap(policy_kwargs=dict(n_critics=2))
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(5)]))
     actions = th.rand(5, 1) * 2 - 1
     q_values = model.critic(observations, actions)
@@ -444,7 +443,7 @@ def test_a_her_model_resumes_and_acts_when_loaded_without_env(tmp_path):
 
 def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
     env = LastStepEnv(ep_length=50)
-    model = SAP("MlpPolicy", env, n_particles=4, learning_starts=10_000, policy_kwargs=dict(net_arch=[8]), seed=0)
+    model = SAP("MlpPolicy", env, learning_starts=10_000, policy_kwargs=dict(net_arch=[8], n_particles=4), seed=0)
     means = th.tensor([[-0.8, 0.6], [-0.2, -0.9], [0.3, 0.1], [0.9, -0.4]])
     with th.no_grad():
         model.particles.means.copy_(means)
@@ -467,8 +466,8 @@ def test_warm_up_samples_the_gaussian_of_a_uniformly_picked_particle():
 def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(warmup_steps, monkeypatch) -> None:
     # learning_starts 200: the authors' setting is a warm-up that outlasts it (300), so that training starts during it.
     model = SAP(
-        "MlpPolicy", LastStepEnv(ep_length=50), n_particles=4, learning_starts=200, warmup_steps=warmup_steps,
-        particle_update_interval=10, policy_kwargs=dict(net_arch=[8]), seed=0,
+        "MlpPolicy", LastStepEnv(ep_length=50), learning_starts=200, warmup_steps=warmup_steps,
+        particle_update_interval=10, policy_kwargs=dict(net_arch=[8], n_particles=4), seed=0,
     )  # fmt: skip
     warm_up_at, updates_at, means_during_warm_up = [], [], []
 
@@ -500,32 +499,11 @@ def test_warmup_steps_decide_how_to_explore_and_learning_starts_when_to_learn(wa
     assert SAP.load(saved).warmup_steps == warmup_steps
 
 
-def test_a_uniform_warm_up_acts_uniformly_in_the_box_and_then_the_policy_acts() -> None:
-    # Means at +-0.5 and tiny stds, no refinement: the particles' actions would never leave [-0.6, 0.6].
-    model = SAP(
-        "MlpPolicy", "Pendulum-v1", n_particles=2, learning_starts=300, warmup_actions="uniform", sigma_max=0.01,
-        refine_steps=0, policy_kwargs=dict(net_arch=[8]), seed=0,
-    )  # fmt: skip
-    with th.no_grad():
-        model.particles.means.copy_(th.tensor([[-0.5], [0.5]]))
-    model.learn(400)
-    actions = model.replay_buffer.actions[:400, 0, 0]
-    warm_up, after = actions[:300], actions[300:]
-    # Uniform on [-1, 1]: about 40% of the draws beyond 0.6 in magnitude, and their mean square about 1/3.
-    assert (np.abs(warm_up) > 0.6).mean() > 0.25 and abs(np.square(warm_up).mean() - 1 / 3) < 0.08
-    # After it, the softmax policy acts from the particles, which the particle steps moved little (lr 1.9e-3).
-    assert np.abs(after).max() < 0.6
-    saved = io.BytesIO()
-    model.save(saved)
-    saved.seek(0)
-    assert SAP.load(saved).warmup_actions == "uniform"
-
-
 @pytest.mark.parametrize("loaded", [False, True], ids=["new", "loaded-without-env"])
 @pytest.mark.parametrize("terminate", [True, False], ids=["termination", "time-limit"])
 def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, loaded: bool, tmp_path) -> None:
     # The exact target path: the check below compares with a formula to float32 rounding.
-    kwargs = dict(n_particles=6, learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16]))
+    kwargs = dict(learning_starts=1000, gamma=0.9, policy_kwargs=dict(net_arch=[16], n_particles=6))
     kwargs["target_precision"] = "float32"
     model = SAP("MlpPolicy", last_step_env(terminate), **kwargs)
     if loaded:
@@ -562,7 +540,7 @@ def test_a_time_limit_is_bootstrapped_and_a_termination_is_not(terminate: bool, 
 def test_predict_with_asymmetric_bounds():
     env = LastStepEnv()
     # The paper's policy, which acts on the means themselves (test_refinement.py refines on top of it).
-    model = SAP("MlpPolicy", env, n_particles=5, n_critics=2, refine_steps=0, policy_kwargs=dict(net_arch=[16]), seed=0)
+    model = SAP("MlpPolicy", env, policy_kwargs=dict(net_arch=[16], n_particles=5, n_critics=2, refine_steps=0), seed=0)
     means = th.tensor([[-1.0, -1.0], [1.0, 1.0], [-1.0, 1.0], [0.5, -0.25], [0.0, 0.0]])
     with th.no_grad():
         model.particles.means.copy_(means)

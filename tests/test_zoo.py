@@ -13,8 +13,8 @@ import yaml
 
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.hyperparams import HYPERPARAMS_PATH, PAPER_HYPERPARAMS_PATH, load_hyperparams
-from sb3_sap.sap.checks import POLICY_SETTING_DEFAULTS
 from sb3_sap.sap.particles import auto_d_min
+from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS
 from sb3_sap.zoo import NET_ARCH, sample_sap_params
 
 pytest.importorskip("rl_zoo3")
@@ -47,7 +47,7 @@ def test_train_uses_the_package_hyperparameters(trained):
     run_dir = trained / "logs" / "sap" / "Pendulum-v1_1"
     model = SAP.load(run_dir / "Pendulum-v1.zip")
     # sap.yml's Pendulum-v1 entry, found without --conf-file.
-    assert model.n_particles == 16 and model.d_min == 0.05 and model.num_timesteps == 300
+    assert model.policy.n_particles == 16 and model.d_min == 0.05 and model.num_timesteps == 300
     assert saved_config(run_dir)["n_particles"] == 16
     assert (run_dir / "evaluations.npz").exists()
 
@@ -58,7 +58,7 @@ def test_train_with_the_paper_file(tmp_path):
     paper_file = ["--conf-file", str(PAPER_HYPERPARAMS_PATH)]
     run([sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", *TINY, "-f", "logs", *paper_file], cwd=tmp_path)
     model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
-    assert model.n_particles == PAPER_HYPERPARAMS["n_particles"] and model.policy.net_arch == [400, 300, 300]
+    assert model.policy.n_particles == PAPER_HYPERPARAMS["n_particles"] and model.policy.net_arch == [400, 300, 300]
 
 
 @pytest.mark.slow
@@ -69,7 +69,7 @@ def test_rl_zoo3_cli_and_conf_file(tmp_path):
     rl_zoo3_script = str(Path(sys.executable).parent / "rl_zoo3")
     run([rl_zoo3_script, "train", "--algo", "sap", *TINY, "-f", "logs", "--conf-file", str(conf)], cwd=tmp_path)
     model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
-    assert model.n_particles == 4
+    assert model.policy.n_particles == 4
 
 
 @pytest.mark.slow
@@ -124,10 +124,11 @@ def test_sampler_ranges_hold_the_defaults(configuration):
     trial = study.ask()
     sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
     defaults = {name: parameter.default for name, parameter in inspect.signature(SAP.__init__).parameters.items()}
-    # The policy's settings default to None (given by an argument or policy_kwargs); their values live here.
+    # The policy's settings of the method, at the top level as the sampler names them.
     defaults.update(POLICY_SETTING_DEFAULTS)
     if configuration == "paper":
         defaults.update(PAPER_HYPERPARAMS)
+        defaults.update({name: value for name, value in PAPER_HYPERPARAMS["policy_kwargs"].items() if name in defaults})
     if configuration == "defaults":
         # The sampler tunes a fixed alpha: "auto" is a rule, not a value, so the fixed 0.073 that the study behind the
         # defaults found stands for it.
@@ -207,4 +208,5 @@ def test_the_paper_file_is_paper_hyperparams():
 def test_sap_yml_holds_no_paper_entry():
     # The paper's N = 128 configuration lives in sap_paper.yml, so `--algo sap` never runs it unasked.
     for env_id in yaml.safe_load(HYPERPARAMS_PATH.read_text()):
-        assert load_hyperparams(env_id)["n_particles"] < PAPER_HYPERPARAMS["n_particles"], env_id
+        n_particles = load_hyperparams(env_id)["policy_kwargs"]["n_particles"]
+        assert n_particles < PAPER_HYPERPARAMS["policy_kwargs"]["n_particles"], env_id

@@ -5,7 +5,7 @@ import math
 import torch as th
 from torch import nn
 
-from sb3_sap.sap.utils import fused_polyak_update
+from sb3_sap.sap.fast import fused_polyak_update
 
 # Constants of the authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and how many
 # uniform candidates are offered for each particle that is re-drawn.

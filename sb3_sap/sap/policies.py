@@ -1,32 +1,202 @@
-"""The SAP policy: a softmax over the Q-values of a learnable set of action particles."""
+"""The SAP policy: a softmax over the Q-values of a learnable set of action particles, and its Q network."""
 
+import functools
 import inspect
 import math
-from typing import Any, Generic, TypeVar, cast
+from typing import Any, cast
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
-from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.policies import BaseModel, BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.torch_layers import (
     BaseFeaturesExtractor,
     CombinedExtractor,
     FlattenExtractor,
     NatureCNN,
+    create_mlp,
 )
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
-from sb3_sap.sap.cpu_acting import CriticArrays, NumpyMeanQ, refine_action, refine_actions_numpy
-from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.particle_q import ParticleQEvaluator
+from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, ParticleQEvaluator, per_state, refine_action
 from sb3_sap.sap.particles import ActionParticles
-from sb3_sap.sap.refinement import refine_actions
+from sb3_sap.sap.refinement import QAndGradient, autograd_q_and_gradient, refine_actions
 
 # Up to this many particles, one state acts in numpy (ActionParticlePolicy._act_in_numpy), one forward pass per
 # particle; with more, torch's one product over all of them costs less.
 MAX_NUMPY_PARTICLES = 16
+
+
+class ParticleCritic(BaseModel):
+    """
+    One or more Q networks ``Q(s, a) = MLP([phi(s), a])``. The first layer ``W [phi(s); a] + b`` is
+    stored as ``W_s phi(s) + b`` plus ``W_a a``, which is the same function. It lets ``q_particles``
+    evaluate B states against N shared particles with the state part computed once per state and the
+    action part once per particle, instead of pushing B x N concatenated rows through the first layer.
+    ``q_particles`` is the reference; ``fast.ParticleQEvaluator`` computes it faster without autograd.
+
+    :param observation_space: observation space
+    :param action_space: action space
+    :param net_arch: hidden layer sizes of each Q network (at least one)
+    :param features_extractor: network that extracts features from the observations
+    :param features_dim: number of features
+    :param activation_fn: activation function
+    :param normalize_images: whether to divide images by 255
+    :param n_critics: number of Q networks
+    """
+
+    features_extractor: BaseFeaturesExtractor
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Box,
+        net_arch: list[int],
+        features_extractor: BaseFeaturesExtractor,
+        features_dim: int,
+        activation_fn: type[nn.Module] = nn.ReLU,
+        normalize_images: bool = True,
+        n_critics: int = 1,
+    ) -> None:
+        super().__init__(
+            observation_space,
+            action_space,
+            features_extractor=features_extractor,
+            normalize_images=normalize_images,
+        )
+        if len(net_arch) < 1:
+            raise ValueError("net_arch must have at least one hidden layer for SAP's critic, got []")
+        action_dim = get_action_dim(action_space)
+        self.n_critics = n_critics
+        self.state_layers = nn.ModuleList()
+        self.action_layers = nn.ModuleList()
+        self.heads = nn.ModuleList()
+        for _ in range(n_critics):
+            # Initialise as one Linear on the concatenation, so the split keeps SB3's usual init.
+            joint = nn.Linear(features_dim + action_dim, net_arch[0])
+            state_layer = nn.Linear(features_dim, net_arch[0])
+            action_layer = nn.Linear(action_dim, net_arch[0], bias=False)
+            with th.no_grad():
+                state_layer.weight.copy_(joint.weight[:, :features_dim])
+                state_layer.bias.copy_(joint.bias)
+                action_layer.weight.copy_(joint.weight[:, features_dim:])
+            self.state_layers.append(state_layer)
+            self.action_layers.append(action_layer)
+            self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
+
+    def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """
+        :param obs: a batch of observations
+        :param actions: one action per observation, shape ``(B, D)``
+        :return: one ``(B, 1)`` tensor of Q-values per critic
+        """
+        return tuple(self.q_actions(self.extract_features(obs, self.features_extractor), actions).unsqueeze(-1))
+
+    def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        The first Q network alone, as SB3's ``ContinuousCritic.q1_forward``, for code written against SAC's and TD3's
+        critics. As there, the features are extracted without gradient.
+
+        :param obs: a batch of observations
+        :param actions: one action per observation, shape ``(B, D)``
+        :return: Q-values of shape ``(B, 1)``
+        """
+        with th.no_grad():
+            features = self.extract_features(obs, self.features_extractor)
+        return self.heads[0](self.state_layers[0](features) + self.action_layers[0](actions))
+
+    def q_actions(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        """
+        :param features: extracted features, shape ``(B, F)``
+        :param actions: one action per state, shape ``(B, D)``
+        :return: Q-values of shape ``(n_critics, B)``
+        """
+        return th.stack(
+            [
+                head(state_layer(features) + action_layer(actions)).squeeze(-1)
+                for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+            ]
+        )
+
+    def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        Q of every state against every particle, in one batched pass per critic.
+
+        :param features: extracted features, shape ``(B, F)``
+        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``
+        :return: Q-values of shape ``(n_critics, B, N)``
+        """
+        return th.stack(
+            [
+                head(state_layer(features).unsqueeze(1) + per_state(action_layer(particles))).squeeze(-1)
+                for state_layer, action_layer, head in zip(self.state_layers, self.action_layers, self.heads, strict=True)
+            ]
+        )
+
+    @functools.cached_property
+    def relu_heads(self) -> bool:
+        """Whether every head is ReLU, Linear, ReLU, ..., Linear(-> 1), with biases: the network that the bfloat16
+        evaluation and the hand-made gradient compute (``activation_fn=nn.ReLU``, SAP's default)."""
+        heads = [list(cast(nn.Sequential, head)) for head in self.heads]
+        return all(
+            all(isinstance(module, nn.ReLU) for module in head[0::2])
+            and all(isinstance(module, nn.Linear) and module.bias is not None for module in head[1::2])
+            for head in heads
+        )
+
+    def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
+        """
+        Q averaged over the critics, and its gradient in the action, for these states: what
+        ``refinement.refine_actions`` climbs. The state part of the first layer is computed here, once. A ReLU
+        critic is differentiated by hand (a backward pass through each ReLU's output), with no autograd graph;
+        the few rows of acting make autograd's bookkeeping cost more than the products themselves. Another
+        activation goes through autograd.
+
+        :param features: extracted features, shape ``(B, F)``
+        :return: a function from actions ``(B, D)`` to ``(Q (B,), dQ/da (B, D))``
+        """
+        if not self.relu_heads:
+            return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
+        n_critics = self.n_critics
+        linears = [[cast(nn.Linear, module) for module in list(cast(nn.Sequential, head))[1::2]] for head in self.heads]
+        with th.no_grad():
+            # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
+            state_part = th.stack([state_layer(features) for state_layer in self.state_layers])
+            action_weight = th.stack([cast(nn.Linear, layer).weight for layer in self.action_layers])
+            hidden_layers = [
+                (th.stack([head[i].weight for head in linears]), th.stack([head[i].bias for head in linears]).unsqueeze(1))
+                for i in range(len(linears[0]) - 1)
+            ]
+            # The mean over the critics is folded into the last layer: Q = sum_c (w_c / C) h_c + mean_c b_c.
+            last_weight = th.stack([head[-1].weight for head in linears]).div_(n_critics)
+            last_bias = th.stack([head[-1].bias for head in linears]).mean()
+        action_weight_t, flat_action_weight = action_weight.mT, action_weight.view(-1, action_weight.shape[-1])
+        flat_last_weight = last_weight.view(-1)
+
+        @th.no_grad()
+        def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+            n_states = actions.shape[0]
+            hidden = th.baddbmm(state_part, actions.expand(n_critics, -1, -1), action_weight_t).relu_()
+            activations = [hidden]
+            for weight, bias in hidden_layers:
+                hidden = th.baddbmm(bias, hidden, weight.mT).relu_()
+                activations.append(hidden)
+            # With the critics' units side by side in each row, one product sums over units and critics at once.
+            q_values = th.addmv(last_bias, hidden.transpose(0, 1).reshape(n_states, -1), flat_last_weight)
+            # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
+            gradient = relu_backward(last_weight.expand_as(hidden), hidden)
+            for (weight, _), activation in zip(reversed(hidden_layers), reversed(activations[:-1]), strict=True):
+                gradient = relu_backward(th.bmm(gradient, weight), activation)
+            return q_values, th.mm(gradient.transpose(0, 1).reshape(n_states, -1), flat_action_weight)
+
+        return q_and_gradient
+
+
+def relu_backward(gradient: th.Tensor, output: th.Tensor) -> th.Tensor:
+    """:return: the gradient through a ReLU, from the gradient at its output and the output: kept where the unit is on"""
+    return th.ops.aten.threshold_backward(gradient, output, 0)
 
 
 def soft_value(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
@@ -82,16 +252,19 @@ class ActionParticlePolicy(BasePolicy):
     :param optimizer_class: optimizer of the critic and of the particles
     :param optimizer_kwargs: extra keyword arguments of the optimizer; for Adam and AdamW, None means
         ``{"fused": True}``
-    :param n_critics: number of Q networks; acting uses their mean
-    :param n_particles: number of particles N (the paper's N_A)
-    :param sigma_max: upper bound of each particle std, in the scaled action space
-    :param ent_coef: the entropy coefficient alpha of the softmax
-    :param particle_learning_rate: (initial) learning rate of the particle means and stds
-    :param refine_steps: steps of gradient ascent on Q from the chosen particle's mean when acting
-        (``refinement.refine_actions``; 0: none, the paper's policy and the authors')
-    :param refine_step_size: length of the first refinement step, in the scaled action space
-    :param particle_init_range: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the scaled action
-        space (1: the whole box, the paper's and the authors')
+    :param n_critics: number of Q networks (default 2, as SAC's; the paper: 1). With more than one, the soft target
+        takes their minimum, while acting and the particle step use their mean
+    :param n_particles: number of particles N, the paper's N_A (default 8; paper Table I: 128)
+    :param sigma_max: upper bound of every particle std, in the scaled action space (default 0.058; authors' code:
+        bound / 10, 0.1)
+    :param ent_coef: the entropy coefficient alpha of the softmax (SAP sets it from its own ``ent_coef``)
+    :param particle_learning_rate: (initial) learning rate of the particle means and stds (SAP sets it from its own)
+    :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
+        particle's mean make the action per-state (``refinement.refine_actions``). Default 5; 0 is the paper's
+        policy. The soft target and the particle step are unchanged
+    :param refine_step_size: length of the first refinement step, in the scaled action space (default 0.1)
+    :param particle_init_range: beyond the paper: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the
+        scaled action space (default 0.5; the paper's is 1, the whole box); SAP's ``d_min="auto"`` scales with it
     """
 
     critic: ParticleCritic
@@ -176,9 +349,6 @@ class ActionParticlePolicy(BasePolicy):
         self.q_evaluator = ParticleQEvaluator(self.critic)
         # One state acts on a CPU on numpy views of the critic's weights (cpu_acting).
         self.critic_arrays = CriticArrays(self.critic)
-        # A list while SAP collects its rollouts with ent_coef_entropy="visited": each stochastic action appends
-        # the entropies of the softmaxes it was drawn from, one per state. Not saved: train() empties it.
-        self.visited_entropies: list[th.Tensor] | None = None
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
@@ -291,16 +461,14 @@ class ActionParticlePolicy(BasePolicy):
             particle_sets, _ = self.particles.sample(n_sets=features.shape[0])
             probs = th.softmax(self.q_evaluator(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
-            if self.visited_entropies is not None:
-                # entr(p) = -p log p, and 0 where p is 0.
-                self.visited_entropies.append(th.special.entr(probs).sum(dim=-1))
             actions = particle_sets[th.arange(features.shape[0], device=index.device), index]
         if self.refine_steps == 0:
             return actions
         means = self.particles.means[index]
         if self.critic_arrays.applies(means):
             # One state of more particles than MAX_NUMPY_PARTICLES: the hill-climb in numpy.
-            refined = refine_actions_numpy(self.critic_arrays, features, means, self.refine_steps, self.refine_step_size)
+            mean_q = NumpyMeanQ(self.critic_arrays, features)
+            refined = th.from_numpy(refine_action(mean_q, means.numpy()[0], self.refine_steps, self.refine_step_size)[None])
         else:
             q_and_gradient = self.critic.mean_q_and_gradient(features)
             refined = refine_actions(q_and_gradient, means, self.refine_steps, self.refine_step_size)
@@ -326,10 +494,6 @@ class ActionParticlePolicy(BasePolicy):
             probs = np.exp(logits - logits.max())
             probs /= probs.sum()
             index = int(th.multinomial(th.from_numpy(probs), 1))
-            if self.visited_entropies is not None:
-                # entr(p) = -p log p, and 0 where p is 0.
-                log_probs = np.log(probs, out=np.zeros_like(probs), where=probs > 0)
-                self.visited_entropies.append(th.tensor([-(probs * log_probs).sum()]))
             action = particles[index]
         mean = means[index]
         refined = refine_action(mean_q, mean, self.refine_steps, self.refine_step_size)
@@ -344,36 +508,12 @@ class ActionParticlePolicy(BasePolicy):
 
 MlpPolicy = ActionParticlePolicy
 
-# The policy's arguments that SAP also takes as its own (where SAC and TQC users, and rl-zoo3 files, may put them
-# in policy_kwargs instead), and their defaults: the signature above is their one home.
+# The policy's own settings of the method, given in SAP's policy_kwargs, and their defaults: the signature above is
+# their one home. SAP checks them when it is built.
 POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size", "particle_init_range")
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }
-SettingType = TypeVar("SettingType")
-
-
-class PolicySetting(Generic[SettingType]):
-    """
-    An attribute of SAP that is a setting of its policy (``POLICY_SETTINGS``): once the policy exists, it is read
-    from the policy and written to both, so ``model.refine_steps`` and ``model.policy.refine_steps`` are one value.
-    The model's own copy is what it saves; ``SAP.save`` brings it up to date first.
-    """
-
-    def __set_name__(self, owner: type, name: str) -> None:
-        self.name = name
-
-    def __get__(self, model: Any, owner: type | None = None) -> SettingType:
-        if model is None:
-            return self  # type: ignore[return-value]  # the class attribute itself
-        policy = model.__dict__.get("policy")
-        return getattr(policy, self.name) if policy is not None else model.__dict__[self.name]
-
-    def __set__(self, model: Any, value: SettingType) -> None:
-        model.__dict__[self.name] = value
-        policy = model.__dict__.get("policy")
-        if policy is not None:
-            setattr(policy, self.name, value)
 
 
 class CnnPolicy(ActionParticlePolicy):

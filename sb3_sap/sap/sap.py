@@ -3,12 +3,16 @@
 import io
 import math
 import pathlib
+import warnings
 import weakref
 from collections.abc import Iterable
-from typing import Any, ClassVar, TypeVar
+from typing import Any, ClassVar, TypeVar, cast
 
+import numpy as np
 import torch as th
-from stable_baselines3.common.buffers import ReplayBuffer
+from gymnasium import spaces
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -16,19 +20,20 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
+from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
-from sb3_sap.common.deferred_buffer import DeferredReplayBufferMixin
 from sb3_sap.sap.checks import (
-    CHECKED_HYPERPARAMETERS,
+    ENT_COEF_BOUNDS,
+    HYPERPARAMETER_RULES,
     check_action_space,
+    check_finite,
     check_hyperparameters,
+    check_policy_kwargs,
     parse_ent_coef,
-    resolve_policy_settings,
+    policy_settings,
 )
-from sb3_sap.sap.critic import ParticleCritic
-from sb3_sap.sap.ent_coef import ENTROPY_STATES, LEGACY_ENTROPY_STATES, LearnedEntCoefMixin, spread_states
-from sb3_sap.sap.particle_q import ParticleQEvaluator
+from sb3_sap.sap.fast import ParticleQEvaluator, fused_polyak_update, resolve_precision
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
     POLICY_SETTING_DEFAULTS,
@@ -37,15 +42,33 @@ from sb3_sap.sap.policies import (
     CnnPolicy,
     MlpPolicy,
     MultiInputPolicy,
-    PolicySetting,
+    ParticleCritic,
     soft_value,
     softmax_entropy,
 )
-from sb3_sap.sap.precision import resolve_precision
-from sb3_sap.sap.rollout import ParticleRolloutMixin
-from sb3_sap.sap.utils import fused_polyak_update
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
+
+# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N, so that it scales
+# with N.
+TARGET_ENTROPY_FRACTION = 0.5
+# A learned alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many
+# of the batch's states it costs a thirty-second of a 256-state batch, and estimates the same mean.
+ENTROPY_STATES = 8
+
+
+def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
+    """
+    :return: ``n_states`` of a batch of observations, evenly spaced through it (each key's, for a dict): a batch
+        may be ordered, as HER's is (real transitions first, relabelled ones after)
+    """
+
+    def spread(values: th.Tensor) -> th.Tensor:
+        return values[:: max(1, values.shape[0] // n_states)][:n_states]
+
+    if isinstance(observations, dict):
+        return {key: spread(value) for key, value in observations.items()}
+    return spread(observations)
 
 
 class AfterPolicyLoad:
@@ -73,19 +96,21 @@ class AfterPolicyLoad:
         return AfterPolicyLoad, (None,)
 
 
-class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, OffPolicyAlgorithm):
+class SAP(OffPolicyAlgorithm):
     """
     Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
     ``softmax_i(Q(s, a_i) / alpha)`` and the critic learns from the soft target
-    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)``. Every ``particle_update_interval``
-    gradient steps the particles climb the policy-weighted gradient of Q (eq. 7/8), their means are
-    projected back into the action box, and crowded particles are resampled (eq. 9).
+    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)``, with the Polyak-averaged target particles.
+    Every ``particle_update_interval`` gradient steps the particles climb the policy-weighted gradient of Q
+    (eq. 7/8), their means are projected back into the action box, and crowded particles are resampled (eq. 9).
 
     Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
     The method is the paper's. The defaults are not its settings: they are tuned for short budgets (see the
     benchmarks in the documentation), with alpha learned (``ent_coef="auto"``). Each parameter names the authors'
     value (their code: rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
-    ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``.
+    ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``. The policy's settings of the method (``n_particles``,
+    ``sigma_max``, ``n_critics``, ``refine_steps``, ``refine_step_size``, ``particle_init_range``) are arguments of
+    :class:`~sb3_sap.ActionParticlePolicy`, given in ``policy_kwargs``, as SAC takes ``n_critics``.
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
@@ -96,16 +121,13 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
     :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning; default
         10,000, the authors' and rl-zoo3's for MuJoCo)
-    :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian
-        instead of its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
+    :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian instead of
+        its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
         ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
         setting is ``learning_starts=batch_size, warmup_steps=10_000``
-    :param warmup_actions: how SAP acts during the warm-up: ``"particles"`` (default, the authors': a uniformly
-        picked particle's Gaussian) or ``"uniform"`` (beyond the paper: uniform actions in the box, as SB3's SAC
-        acts before ``learning_starts``; the critic's first data then covers the box instead of N points)
     :param batch_size: minibatch size (default 256, as SAC's; authors' code: 100)
-    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106; paper and
-        code: 0.001)
+    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106; paper and code:
+        0.001)
     :param gamma: discount factor (default 0.9995; authors' code: 0.99)
     :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
@@ -114,77 +136,33 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
-    :param n_particles: number of particles N, the paper's N_A (``None``: the policy's default, 8; paper Table I:
-        128). This, ``sigma_max``, ``n_critics``, ``refine_steps``, ``refine_step_size`` and ``particle_init_range``
-        build the policy, so ``policy_kwargs`` may carry them instead; given in both places with different values,
-        they raise
-    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target, a float > 0 (fixed),
-        or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of the particle softmax
-        tracks ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead
-        of 1.0. Learned, alpha follows the reward's scale; it is kept inside ``ent_coef.ENT_COEF_BOUNDS``, and a loaded or
-        transferred model goes on from its own alpha. The authors fix it (their grid: 0.5, 0.1, 0.01)
-    :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at.
-        It lies in ``[0, log N]``; ``"auto"`` is ``ent_coef.TARGET_ENTROPY_FRACTION * log(N)``
-    :param ent_coef_entropy: with ``ent_coef="auto"``, the softmax whose entropy alpha drives towards
-        ``target_entropy``: ``"acting"`` (default), the policy that acts (online critic and particles) on
-        ``ent_coef_states`` of the batch's states, an evaluation of its own at every gradient step; or
-        ``"target"``, the soft target's softmax (target critic and particles, on the next states), which the target
-        computes anyway, so that learning alpha costs no evaluation. ``"target"`` cannot be combined with
-        ``target_subset``. Or ``"visited"``: the softmaxes the policy acted from in its rollouts since the last
-        ``train`` call, on the states it visited, which acting computes anyway; alpha does not move while no such
-        action was taken (the warm-up)
-    :param ent_coef_states: with ``ent_coef="auto"`` and ``ent_coef_entropy="acting"``, how many of the batch's states
-        (evenly spaced through it) the acting policy's entropy is measured on at each gradient step, an integer >= 1
-        (``None``, the default: ``ent_coef.ENTROPY_STATES``, 8; a smaller batch is measured whole; a model saved before
-        the setting existed loads with the 32 it was trained with, whatever the default). Fewer cost less and
-        estimate the same mean, less precisely; the other rules do not use it
+    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target: a float in
+        ``ENT_COEF_BOUNDS`` (fixed), or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of
+        the acting policy's softmax, measured on ``ENTROPY_STATES`` of each batch's states, tracks
+        ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead of 1.0. A
+        learned alpha stays inside ``ENT_COEF_BOUNDS``. The authors fix it (their grid: 0.5, 0.1, 0.01)
+    :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at. It lies in
+        ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)``
     :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
-        (default): the distance ``particles.auto_d_min`` gives for N and the action dimension (0.95 for N = 8 in 6
-        dimensions, smaller for more particles or fewer dimensions), times ``particle_init_range``; ``d_min_``
-        holds the value in use.
-        The authors' code compares the squared distance with its ``min_d``: their HalfCheetah value
-        0.3 is ``d_min = sqrt(0.3) = 0.548``
-    :param sigma_max: upper bound of every particle std in the scaled action space (``None``: the policy's
-        default, 0.058; authors' code: bound / 10, 0.1)
-    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50;
-        paper and code: 100)
-    :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q,
-        the "Grad" ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the
-        particles and their target copies never change (no gradient step, no resampling, no target
-        update). It needs ``resampling="none"``; any other resampling raises a ValueError
-    :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice
-        for Swimmer and Hopper) or ``"none"``
-    :param use_target_particles: draw the soft target's actions from the Polyak-averaged target particles
-        (default, as the authors' code does: the target then moves as slowly as the target critic, instead
-        of jumping every ``particle_update_interval`` steps) or from the online particles
-    :param n_critics: number of Q networks (``None``: the policy's default, 2, as SAC's; the paper: 1). Also
-        accepted in ``policy_kwargs``, where SAC and TQC take it. With more than one the soft target takes their minimum,
-        while the particle update and acting use their mean
-    :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
-        particle's mean make the action per-state (``refinement.refine_actions``). ``None``: the policy's default,
-        5; 0 is the paper's policy. Also accepted in ``policy_kwargs``. The soft target and the particle step are
-        unchanged
-    :param refine_step_size: the first refinement step's length in the scaled action space (``None``: the policy's
-        default, 0.1); also accepted in ``policy_kwargs``
-    :param particle_init_range: beyond the paper: the means start, and are re-drawn by the resampling, uniform in
-        ``[-r, r]^D`` of the scaled action space (``None``: the policy's default, 0.5; the paper's is 1.0, the whole
-        box); ``d_min="auto"`` scales with it. Also accepted in ``policy_kwargs``
+        (default): ``particles.auto_d_min`` for N and the action dimension (0.95 for N = 8 in 6 dimensions),
+        times ``particle_init_range``; ``d_min_`` holds the value in use. The authors' code compares the squared
+        distance with its ``min_d``: their HalfCheetah value 0.3 is ``d_min = sqrt(0.3) = 0.548``
+    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50; paper and
+        code: 100)
+    :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q, the "Grad"
+        ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the particles and their
+        target copies never change. It needs ``resampling="none"``
+    :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice for
+        Swimmer and Hopper) or ``"none"``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
-    :param target_precision: how the soft target's B x N evaluation of the target critic runs (see
-        ``particle_q.ParticleQEvaluator``). ``"float32"``: the exact path. ``"bfloat16"``: its hidden layers on
-        a bfloat16 copy of the target critic, refreshed after every Polyak update (first and last layers stay
-        float32; Q within about 0.1% of the exact value). ``"auto"`` (default) picks bfloat16 where the
-        hardware multiplies it fast (a CPU with AMX, a CUDA device with bfloat16) and float32 elsewhere,
-        once, at set-up: ``target_precision_`` holds the choice, a saved model keeps it, and ``verbose=1``
-        prints it
-    :param target_subset: evaluate the soft target on a random subset of K of the N particles, drawn anew
-        every gradient step, with the ``alpha * log(N / K)`` correction that keeps the sum's scale
-        (``None``: all N, the method as published)
-    :param compile_target: ``torch.compile`` the soft target's particle Q evaluation (the first call
-        compiles, which takes a while; if compiling fails, it runs eagerly with one warning)
+    :param target_precision: how the soft target's B x N evaluation of the target critic runs
+        (``fast.ParticleQEvaluator``). ``"float32"``: exact. ``"bfloat16"``: its hidden layers on a bfloat16 copy
+        of the target critic (Q within about 0.1%). ``"auto"`` (default) picks bfloat16 where the hardware
+        multiplies it fast (a CPU with AMX, a CUDA device with bfloat16) and float32 elsewhere, once, at set-up:
+        ``target_precision_`` holds the choice, a saved model keeps it, and ``verbose=1`` prints it
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
-    :param policy_kwargs: additional arguments for the policy on creation (``net_arch``, ...)
+    :param policy_kwargs: arguments of the policy (``net_arch``, ``n_particles``, ``refine_steps``, ...)
     :param verbose: verbosity level: 0 no output, 1 info, 2 debug
     :param seed: seed for the pseudo random generators
     :param device: device (cpu, cuda, ...) on which the code should be run
@@ -197,18 +175,11 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: ActionParticlePolicy
-    # POLICY_SETTINGS, set from whichever route gave them (see resolve_policy_settings), one value with the policy's
-    n_particles = PolicySetting[int]()
-    sigma_max = PolicySetting[float]()
-    n_critics = PolicySetting[int]()
-    refine_steps = PolicySetting[int]()
-    refine_step_size = PolicySetting[float]()
-    particle_init_range = PolicySetting[float]()
-    # A model saved before ent_coef_states existed measured the entropy on 32 states: it loads with them.
-    ent_coef_states: int = LEGACY_ENTROPY_STATES
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
+    # A model loaded without an env builds its replay buffer at the first use (see replay_buffer).
+    _replay_buffer_deferred: bool = False
 
     def __init__(
         self,
@@ -219,7 +190,6 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         buffer_size: int = 1_000_000,
         learning_starts: int = 10_000,
         warmup_steps: int | None = None,
-        warmup_actions: str = "particles",
         batch_size: int = 256,
         tau: float = 0.0106,
         gamma: float = 0.9995,
@@ -230,25 +200,14 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         replay_buffer_kwargs: dict[str, Any] | None = None,
         optimize_memory_usage: bool = False,
         n_steps: int = 1,
-        n_particles: int | None = None,
         ent_coef: float | str = "auto",
         target_entropy: float | str = "auto",
-        ent_coef_entropy: str = "acting",
-        ent_coef_states: int | None = None,
         d_min: float | str = "auto",
-        sigma_max: float | None = None,
         particle_update_interval: int = 50,
         particle_update: str = "weighted",
         resampling: str = "random",
-        use_target_particles: bool = True,
-        n_critics: int | None = None,
-        refine_steps: int | None = None,
-        refine_step_size: float | None = None,
-        particle_init_range: float | None = None,
         target_update_interval: int = 1,
         target_precision: str = "auto",
-        target_subset: int | None = None,
-        compile_target: bool = False,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
         policy_kwargs: dict[str, Any] | None = None,
@@ -257,55 +216,23 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        # The settings that the policy is built with have one value each, from the argument or policy_kwargs.
-        settings = resolve_policy_settings(
-            policy_kwargs or {},
-            dict(
-                n_particles=n_particles,
-                sigma_max=sigma_max,
-                n_critics=n_critics,
-                refine_steps=refine_steps,
-                refine_step_size=refine_step_size,
-                particle_init_range=particle_init_range,
-            ),
-            # SAP's own: policy_kwargs may only repeat them.
-            ent_coef=parse_ent_coef(ent_coef)[0],
-            particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
-        )
-        # Set before SB3's __init__, so that a bad value raises before an environment is built.
-        for name in POLICY_SETTINGS:
-            setattr(self, name, settings[name])
+        # Set and checked before SB3's __init__, so that a bad value raises before an environment is built. SB3's own
+        # settings among them are set again there, to the same values.
         self.particle_learning_rate = particle_learning_rate
         self.warmup_steps = warmup_steps
-        self.warmup_actions = warmup_actions
+        self.batch_size, self.learning_starts, self.tau, self.gamma = batch_size, learning_starts, tau, gamma
         self.ent_coef = ent_coef
         self.target_entropy = target_entropy
-        self.ent_coef_entropy = ent_coef_entropy
-        # SB3's load builds the model with _init_setup_model=False, then restores the saved attributes: a model saved
-        # before ent_coef_states existed keeps the class attribute, the 32 states it was trained with.
-        if ent_coef_states is not None or _init_setup_model:
-            self.ent_coef_states = ENTROPY_STATES if ent_coef_states is None else ent_coef_states
         self.d_min = d_min
         self.particle_update_interval = particle_update_interval
         self.particle_update = particle_update
         self.resampling = resampling
-        self.use_target_particles = use_target_particles
         self.target_update_interval = target_update_interval
-        # SB3's own settings that SAP checks: OffPolicyAlgorithm sets them again, to the same values.
-        self.batch_size, self.learning_starts, self.tau, self.gamma = batch_size, learning_starts, tau, gamma
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
         self.target_precision_: str | None = None
-        self.target_subset = target_subset
-        self.compile_target = compile_target
-        self._check_hyperparameters()
-        # Cast only once checked: 2.5 particles must raise, not become 2. Each setting takes its default's type.
-        for name in POLICY_SETTINGS:
-            setattr(self, name, type(POLICY_SETTING_DEFAULTS[name])(getattr(self, name)))
-        self.particle_update_interval = int(self.particle_update_interval)
-        self.ent_coef_states = int(self.ent_coef_states)
-        if self.d_min != "auto":
-            self.d_min = float(self.d_min)
+        check_policy_kwargs(policy_kwargs or {})
+        self._check_hyperparameters(policy_kwargs or {})
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -339,28 +266,52 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         if _init_setup_model:
             self._setup_model()
 
+    def _check_hyperparameters(self, policy_kwargs: dict[str, Any]) -> None:
+        check_hyperparameters({name: getattr(self, name) for name in [*HYPERPARAMETER_RULES, "ent_coef"]}, policy_kwargs)
+
     def _setup_model(self) -> None:
         check_action_space(self.action_space)
-        # Again here for SAP.load, which restores the attributes without __init__'s arguments: a model saved
-        # before a combination was refused must not load as something else.
-        self._check_hyperparameters()
+        # Again here for SAP.load, which restores the attributes without __init__'s arguments.
+        self._check_hyperparameters(self.policy_kwargs)
         # From ent_coef on every set-up, also SAP.load's: SAP.load(path, ent_coef=...) switches the rule.
         self.initial_ent_coef, self.learn_ent_coef = parse_ent_coef(self.ent_coef)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
-        action_dim = get_action_dim(self.action_space)
+        # Each setting of the method in its default's type, checked first: 2.5 particles raise, 8.0 become 8.
+        settings = {
+            name: type(POLICY_SETTING_DEFAULTS[name])(value) for name, value in policy_settings(self.policy_kwargs).items()
+        }
         # "auto" is the distance for means uniform in the whole box, scaled to the range they are drawn from.
-        auto = auto_d_min(self.n_particles, action_dim) * self.particle_init_range
+        auto = auto_d_min(settings["n_particles"], get_action_dim(self.action_space)) * settings["particle_init_range"]
         self.d_min_ = auto if self.d_min == "auto" else float(self.d_min)
-        # A copy: the caller's dict stays as it was. The policy only needs the first particle learning rate;
-        # train() follows the schedule from there.
+        # A copy: the caller's dict stays as it was. The policy needs the first particle learning rate; train()
+        # follows the schedule from there.
         self.policy_kwargs = {
             **self.policy_kwargs,
-            **{name: getattr(self, name) for name in POLICY_SETTINGS},
+            **settings,
             "ent_coef": self.initial_ent_coef,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
-        super()._setup_model()
-        self._create_aliases()
+        # SB3 allocates the whole replay buffer here, also for a model loaded without an env only to act (rl-zoo3's
+        # enjoy, a deployed controller): gigabytes for nothing. Such a model gets a one-slot stand-in, never handed
+        # out, and builds the buffer of buffer_size at its first use (replay_buffer).
+        deferred = self.env is None and self.replay_buffer is None
+        buffer_size = self.buffer_size
+        if deferred:
+            self.buffer_size = 1
+            if self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, HerReplayBuffer):
+                assert isinstance(self.observation_space, spaces.Dict), "HerReplayBuffer stores Dict observations"
+                self.replay_buffer = DictReplayBuffer(
+                    1, self.observation_space, self.action_space, device=self.device, n_envs=self.n_envs
+                )
+        try:
+            super()._setup_model()
+        finally:
+            self.buffer_size = buffer_size
+        self._replay_buffer_deferred = deferred
+
+        self.critic = self.policy.critic
+        self.critic_target = self.policy.critic_target
+        self.particles = self.policy.particles
         self.batch_norm_stats = get_parameters_by_name(self.critic, ["running_"])
         self.batch_norm_stats_target = get_parameters_by_name(self.critic_target, ["running_"])
         self._critic_params = list(self.critic.parameters())
@@ -372,14 +323,6 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         # evaluators' copies follow them.
         self.policy.register_load_state_dict_post_hook(AfterPolicyLoad(self))
 
-    def _after_policy_load(self) -> None:
-        """New weights in the policy: log alpha goes on from the policy's (a fixed alpha stays), the evaluators re-copy."""
-        self._sync_ent_coef()
-        self.target_evaluator.sync()
-
-    def _check_hyperparameters(self) -> None:
-        check_hyperparameters({name: getattr(self, name) for name in CHECKED_HYPERPARAMETERS})
-
     def _setup_target_evaluation(self) -> None:
         """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
         if self.target_precision_ is None:
@@ -387,12 +330,185 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
             if self.verbose >= 1:
                 resolved = f"the soft target runs in {self.target_precision_} ({reason})"
                 print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
-        self.target_evaluator = ParticleQEvaluator(self.critic_target, self.target_precision_, compile=self.compile_target)
+        self.target_evaluator = ParticleQEvaluator(self.critic_target, self.target_precision_)
 
-    def _create_aliases(self) -> None:
-        self.critic = self.policy.critic
-        self.critic_target = self.policy.critic_target
-        self.particles = self.policy.particles
+    def _after_policy_load(self) -> None:
+        """New weights in the policy: log alpha goes on from the policy's (a fixed alpha stays), the evaluators re-copy."""
+        self._sync_ent_coef()
+        self.target_evaluator.sync()
+
+    # --- the replay buffer of a model loaded without an env ------------------------------------------------------
+
+    @property
+    def replay_buffer(self) -> ReplayBuffer | None:
+        """The replay buffer; a model loaded without an env builds it here, at the first use."""
+        if self._replay_buffer_deferred:
+            self._materialize_replay_buffer()
+        return self.__dict__.get("_replay_buffer")
+
+    @replay_buffer.setter
+    def replay_buffer(self, replay_buffer: ReplayBuffer | None) -> None:
+        self.__dict__["_replay_buffer"] = replay_buffer
+
+    def _materialize_replay_buffer(self) -> None:
+        """Replace the stand-in by a replay buffer of ``buffer_size``, built as SB3 builds it."""
+        replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
+        assert self.replay_buffer_class is not None, "_setup_model() chooses the class before any buffer exists"
+        if issubclass(self.replay_buffer_class, HerReplayBuffer):
+            if self.env is None:
+                raise ValueError(
+                    "replay_buffer_class=HerReplayBuffer needs an environment to build its buffer: pass env to load() "
+                    "or call set_env() first"
+                )
+            replay_buffer_kwargs["env"] = self.env
+        self.replay_buffer = self.replay_buffer_class(
+            self.buffer_size,
+            self.observation_space,
+            self.action_space,
+            device=self.device,
+            n_envs=self.n_envs,
+            optimize_memory_usage=self.optimize_memory_usage,
+            **replay_buffer_kwargs,
+        )
+        self._replay_buffer_deferred = False
+
+    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
+        # The loaded buffer takes the stand-in's place: nothing is built first.
+        self._replay_buffer_deferred = False
+        super().load_replay_buffer(path, truncate_last_traj)
+
+    # --- alpha ---------------------------------------------------------------------------------------------------
+
+    def _setup_ent_coef(self) -> None:
+        """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at."""
+        self.log_ent_coef: th.Tensor | None = None
+        self.ent_coef_optimizer: th.optim.Optimizer | None = None
+        if not self.learn_ent_coef:
+            return
+        max_entropy = math.log(self.policy.n_particles)
+        if self.target_entropy == "auto":
+            self.target_entropy_value = TARGET_ENTROPY_FRACTION * max_entropy
+        else:
+            self.target_entropy_value = float(self.target_entropy)
+            if not 0.0 <= self.target_entropy_value <= max_entropy:
+                raise ValueError(
+                    f"target_entropy must lie in [0, log(n_particles)] = [0, {max_entropy:.3f}], got {self.target_entropy!r}"
+                )
+        self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
+        self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
+        self._ent_coef_bound_warned = False
+        # The acting policy's entropy, on the online critic: evaluated as fast as the target.
+        self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
+
+    @th.no_grad()
+    def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
+        """
+        The mean entropy of the policy that acts, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a draw
+        of the online particles, on the states ``s`` of a batch: what ``ent_coef="auto"`` drives towards
+        ``target_entropy``, as SAC drives the entropy of its acting policy.
+
+        :param observations: a batch of observations
+        :return: the mean entropy, a scalar
+        """
+        self._entropy_evaluator.sync()
+        features = self.critic.extract_features(observations, self.critic.features_extractor)
+        actions, _ = self.particles.sample()
+        q_values = self._entropy_evaluator(features, actions).mean(dim=0)
+        return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
+
+    def _ent_coef_step(self, entropy: th.Tensor, at_bound: list[th.Tensor]) -> th.Tensor:
+        """
+        One step of SAC's temperature loss, ``log alpha * (H - target_entropy)``, with the softmax's exact entropy H:
+        alpha rises while the entropy is below its target, and falls while it is above.
+
+        :param entropy: the acting policy's mean entropy, a scalar without gradient
+        :param at_bound: whether the bounds stopped alpha is appended to it (a tensor: reading it would wait)
+        :return: the loss
+        """
+        assert self.log_ent_coef is not None and self.ent_coef_optimizer is not None, "only ent_coef='auto' learns alpha"
+        # The loss is linear in log alpha: its gradient, H - target, is set without autograd.
+        gap = entropy - self.target_entropy_value
+        loss = (self.log_ent_coef.detach() * gap).sum()
+        self.log_ent_coef.grad = gap.reshape(self.log_ent_coef.shape)
+        self.ent_coef_optimizer.step()
+        at_bound.append(self._apply_log_ent_coef())
+        return loss
+
+    @th.no_grad()
+    def _apply_log_ent_coef(self) -> th.Tensor:
+        """
+        Clamp log alpha into ``ENT_COEF_BOUNDS`` and copy it and alpha into the policy, which acts and saves with them.
+
+        :return: whether the clamp moved log alpha (a bool tensor: reading it would wait on the device)
+        """
+        assert self.log_ent_coef is not None, "only ent_coef='auto' learns log alpha"
+        low, high = ENT_COEF_BOUNDS
+        clamped = self.log_ent_coef.clamp(math.log(low), math.log(high))
+        moved = clamped.ne(self.log_ent_coef).any()
+        self.log_ent_coef.copy_(clamped)
+        self.policy.log_ent_coef_tensor.copy_(clamped.squeeze(0))
+        self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
+        return moved
+
+    @th.no_grad()
+    def _sync_ent_coef(self) -> None:
+        """After new weights: a fixed alpha is put back in the policy; a learned one goes on from the policy's log alpha."""
+        if self.log_ent_coef is None:
+            self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
+            self.policy.log_ent_coef_tensor.fill_(math.log(self.initial_ent_coef))
+            return
+        self.log_ent_coef.copy_(self.policy.log_ent_coef_tensor.view_as(self.log_ent_coef))
+        self._apply_log_ent_coef()
+        self._entropy_evaluator.sync()
+
+    # --- acting and collecting -----------------------------------------------------------------------------------
+
+    def _sample_action(
+        self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """
+        Until ``warmup_steps``, act by a uniformly picked particle's Gaussian, as the authors' warm-up does; from there
+        on by the softmax policy, also before ``learning_starts`` when the warm-up is shorter.
+        """
+        warmup_steps = learning_starts if self.warmup_steps is None else self.warmup_steps
+        if self.num_timesteps >= warmup_steps:
+            return super()._sample_action(0, action_noise, n_envs)
+        # The particles are flat: the env gets actions of its own Box shape.
+        action_shape = cast(tuple[int, ...], self.action_space.shape)
+        scaled_action = self.particles.sample_random_particle(n_envs).cpu().numpy().reshape(n_envs, *action_shape)
+        if action_noise is not None:
+            scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled_action), scaled_action
+
+    def _setup_learn(
+        self,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        reset_num_timesteps: bool = True,
+        tb_log_name: str = "run",
+        progress_bar: bool = False,
+    ) -> tuple[int, BaseCallback]:
+        result = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        check_finite("observation", self._last_obs, self.num_timesteps)
+        return result
+
+    def _store_transition(
+        self,
+        replay_buffer: ReplayBuffer,
+        buffer_action: np.ndarray,
+        new_obs: np.ndarray | dict[str, np.ndarray],
+        reward: np.ndarray,
+        dones: np.ndarray,
+        infos: list[dict[str, Any]],
+    ) -> None:
+        # A NaN in the buffer would surface much later, as a NaN Q deep inside the policy.
+        check_finite("reward", reward, self.num_timesteps)
+        check_finite("observation", new_obs, self.num_timesteps)
+        for info in infos:
+            check_finite("terminal observation", info.get("terminal_observation"), self.num_timesteps)
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+
+    # --- learning ------------------------------------------------------------------------------------------------
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.set_training_mode(True)
@@ -411,34 +527,21 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         ent_coef_losses: list[th.Tensor] = []
         at_bound: list[th.Tensor] = []
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
-        # Which entropy a learned alpha tracks: the acting policy's (evaluated here, or recorded where it acted) or
-        # the soft target's softmax.
-        alpha_from_acting = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "acting"
-        alpha_from_target = self.ent_coef_optimizer is not None and self.ent_coef_entropy == "target"
-        visited = self._take_visited_entropy() if self.ent_coef_optimizer is not None else None
-        if visited is not None:
-            entropies.append(visited)
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
             # For n-step replay, the discount is gamma**n (or less after an early termination).
             discounts = replay_data.discounts if replay_data.discounts is not None else self.gamma
 
-            if alpha_from_acting:
-                entropy = self.policy_entropy(spread_states(replay_data.observations, self.ent_coef_states))
+            if self.ent_coef_optimizer is not None:
+                entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
                 entropies.append(entropy)
                 ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
-            elif visited is not None:
-                # Every gradient step of the call steps alpha, as with the other rules, on what the policy acted from.
-                ent_coef_losses.append(self._ent_coef_step(visited, at_bound))
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
                 target_entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
-            if alpha_from_target:
-                # After the target, which used the alpha of this step: the next step's target uses the new one.
-                ent_coef_losses.append(self._ent_coef_step(target_entropies[-1], at_bound))
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -470,35 +573,28 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         noise: th.Tensor | None = None,
     ) -> tuple[th.Tensor, th.Tensor]:
         """
-        The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)``
-        for one draw of the (target) particles, shared by the batch. With several critics, Q_target is
-        their minimum. ``target_subset`` evaluates a random K of the N particles and adds ``alpha log(N / K)``.
+        The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)`` for one draw
+        of the target particles, shared by the batch. With several critics, Q_target is their minimum.
 
         :param rewards: rewards, shape ``(B, 1)``
         :param dones: episode-end flags (terminations only), shape ``(B, 1)``
         :param next_observations: the next observations
         :param discounts: gamma, or the per-sample discounts of n-step returns
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
-        :return: the targets ``(B, 1)`` and the Q-values ``(B, K)`` they were made from
+        :return: the targets ``(B, 1)`` and the Q-values ``(B, N)`` they were made from
         """
-        ent_coef = self.policy.ent_coef_tensor
         features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
-        actions, _ = self.particles.sample(target=self.use_target_particles, noise=noise)
-        correction: float | th.Tensor = 0.0
-        if self.target_subset is not None and self.target_subset < self.n_particles:
-            subset = th.randperm(self.n_particles, device=actions.device)[: self.target_subset]
-            actions = actions[subset]
-            correction = ent_coef * math.log(self.n_particles / self.target_subset)
+        actions, _ = self.particles.sample(target=True, noise=noise)
         next_q_values = self.target_evaluator(features, actions).amin(dim=0)
-        next_values = (soft_value(next_q_values, ent_coef) + correction).unsqueeze(-1)
+        next_values = soft_value(next_q_values, self.policy.ent_coef_tensor).unsqueeze(-1)
         return rewards + (1 - dones) * discounts * next_values, next_q_values
 
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
         """
         What the particle step ascends. ``"weighted"``: ``sum_s sum_i stopgrad(pi(a_i|s)) Q(s, a_i)`` with
-        ``a_i = clip(mu_i + sigma_i eps_i)``, whose gradients are eq. 7 (means) and eq. 8 (stds), summed
-        over the batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``, the plain gradient
-        of Q. The critic is held fixed: only the particles get gradients.
+        ``a_i = clip(mu_i + sigma_i eps_i)``, whose gradients are eq. 7 (means) and eq. 8 (stds), summed over the
+        batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``, the plain gradient of Q. The critic is
+        held fixed: only the particles get gradients.
 
         :param observations: a batch of observations
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
@@ -521,12 +617,11 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
 
     def _update_particles(self, observations: PyTorchObs) -> None:
         """
-        One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip,
-        the projection of the means, the resampling of crowded particles and the target particle update.
-        With ``particle_update="none"`` (fixed particles) only the diagnostics are taken.
+        One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip, the
+        projection of the means, the resampling of crowded particles and the target particle update. With
+        ``particle_update="none"`` (fixed particles) only the diagnostics are taken.
         """
         if self.particle_update == "none":
-            # The authors' Fixed ablation: no step, no re-draw and no target update; the logger still shows the set.
             n_resampled = th.zeros((), dtype=th.long, device=self.device)
             self._particle_diagnostics = {**self.particles.diagnostics(self.d_min_), "n_resampled": n_resampled}
             return
@@ -552,8 +647,15 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         ent_coef_losses: list[th.Tensor],
         at_bound: list[th.Tensor],
     ) -> None:
+        """Log a ``train`` call: the critic, alpha, and the particles' diagnostics (the paper's Fig. 1 among them)."""
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
-        self._record_ent_coef(entropies, ent_coef_losses, at_bound, entropies if entropies else target_entropies)
+        self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
+        if entropies:
+            self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
+        if at_bound:
+            self._record_bounds(at_bound, entropies)
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
@@ -571,6 +673,23 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
             self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
             self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
 
+    def _record_bounds(self, at_bound: list[th.Tensor], entropies: list[th.Tensor]) -> None:
+        """Log how often the bounds held a learned alpha in this call, and warn once when they did."""
+        fraction = th.stack(at_bound).float().mean().item()
+        self.logger.record("train/ent_coef_at_bound", fraction)
+        if fraction > 0 and not self._ent_coef_bound_warned:
+            self._ent_coef_bound_warned = True
+            entropy = th.stack(entropies).mean().item()
+            warnings.warn(
+                f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The "
+                f"policy's entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): "
+                "this happens when several particles give the same action (d_min=0, resampling='none', or means "
+                "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
+                RuntimeWarning,
+            )
+
+    # --- saving and loading --------------------------------------------------------------------------------------
+
     def set_parameters(
         self,
         load_path_or_dict: str | pathlib.Path | io.BufferedIOBase | dict[str, Any],
@@ -578,18 +697,21 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         device: th.device | str = "auto",
     ) -> None:
         """
-        SB3's ``set_parameters`` (also the path of ``SAP.load``), then what is derived from the new weights: the
-        bfloat16 copies of the evaluators, and log alpha. The policy's ``ent_coef_tensor`` carries alpha: with
-        ``ent_coef="auto"`` learning goes on from the alpha that came in; with a fixed ``ent_coef`` that value
-        stays, whatever came in. The state of alpha's optimizer is taken where the parameters have one and
-        ``ent_coef="auto"`` uses one, so a model saved with a fixed alpha loads with ``ent_coef="auto"`` and back.
+        SB3's ``set_parameters`` (also the path of ``SAP.load``). The policy's buffers carry alpha and log alpha:
+        with ``ent_coef="auto"`` learning goes on from the alpha that came in; with a fixed ``ent_coef`` that value
+        stays. The state of alpha's optimizer is taken where the parameters have one and ``ent_coef="auto"`` uses
+        one, so a model saved with a fixed alpha loads with ``ent_coef="auto"`` and back.
         """
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
         else:
             _, params, _ = load_from_zip_file(load_path_or_dict, device=device, load_data=False)
+        if self.ent_coef_optimizer is None:
+            params.pop("ent_coef_optimizer", None)
+        elif "ent_coef_optimizer" not in params:
+            params["ent_coef_optimizer"] = self.ent_coef_optimizer.state_dict()
         # Loading the policy's weights brings alpha and the evaluators along (_after_policy_load).
-        super().set_parameters(self._ent_coef_params(params), exact_match=exact_match, device=device)
+        super().set_parameters(params, exact_match=exact_match, device=device)
 
     def save(
         self,
@@ -598,8 +720,7 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
         include: Iterable[str] | None = None,
     ) -> None:
         """SB3's ``save``, with the policy's settings as they are now (``model.policy.refine_steps = 0`` included)."""
-        for name in POLICY_SETTINGS:
-            self.__dict__[name] = getattr(self.policy, name)
+        self.policy_kwargs = {**self.policy_kwargs, **{name: getattr(self.policy, name) for name in POLICY_SETTINGS}}
         super().save(path, exclude, include)
 
     def learn(
@@ -623,10 +744,10 @@ class SAP(ParticleRolloutMixin, LearnedEntCoefMixin, DeferredReplayBufferMixin, 
     def _excluded_save_params(self) -> list[str]:
         # Aliases and state that _setup_model derives again on load.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
-        derived += ["_critic_params", "_critic_target_params"]
-        derived += ["_particle_diagnostics", "target_evaluator", "_entropy_evaluator", "_visited_entropies"]
-        # Parsed from ent_coef at set-up; log alpha is the log of the policy's ent_coef_tensor, which is saved.
-        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned", "d_min_"]
+        derived += ["_critic_params", "_critic_target_params", "_particle_diagnostics", "target_evaluator"]
+        derived += ["_entropy_evaluator", "_replay_buffer", "_replay_buffer_deferred", "d_min_"]
+        # Parsed from ent_coef at set-up; log alpha travels in the policy's buffers, which are saved.
+        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:

@@ -1,0 +1,440 @@
+"""
+SAP's fast paths. Each computes what a reference in the other modules computes, and a test ties the two
+(``tests/test_fast_paths.py``, ``tests/test_precision.py``):
+
+- :class:`ParticleQEvaluator`: ``ParticleCritic.q_particles`` without autograd, in float32 into buffers kept between
+  calls, or with its hidden products in bfloat16 where the hardware multiplies them fast (``target_precision``). This
+  is where SAP spends its time: the soft target pushes B x N (state, particle) rows through the target critic at
+  every gradient step.
+- :class:`CriticArrays`, :class:`NumpyMeanQ`, :func:`refine_action`: acting on one state in numpy, where a torch
+  operation's fixed cost is most of the time of the small products (``refinement.refine_actions`` is the reference).
+- :func:`fused_polyak_update`: SB3's ``polyak_update`` in two multi-tensor kernels, bit for bit.
+"""
+
+import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, cast
+
+import numpy as np
+import torch as th
+from numpy.typing import NDArray
+from torch import nn
+from torch.nn import functional as F
+
+from sb3_sap.sap.refinement import GRADIENT_EPSILON
+
+if TYPE_CHECKING:
+    from sb3_sap.sap.policies import ParticleCritic
+
+TARGET_PRECISIONS = ("auto", "float32", "bfloat16")
+# The bfloat16 path walks the B x N rows in blocks of whole states, about this many bytes of float32 first-layer
+# activations each, so that the memory-bound passes (add, ReLU, cast) stay in a core's L2 cache.
+BLOCK_BYTES = 1 << 20
+# numpy's own BLAS multiplies one row by a weight matrix of up to this many entries in the calling thread. From two
+# rows on, or on larger matrices, OpenBLAS may start threads of its own, which torch's thread setting does not bound.
+MAX_WEIGHT_SIZE = 1 << 18
+
+Array = NDArray[np.float32]
+
+
+def per_state(action_part: th.Tensor) -> th.Tensor:
+    """:return: the action part of the first layer as ``(B or 1, N, H)``, from ``(N, H)`` (shared) or ``(B, N, H)``"""
+    return action_part if action_part.dim() == 3 else action_part.unsqueeze(0)
+
+
+@th.no_grad()
+def fused_polyak_update(params: Sequence[th.Tensor], target_params: Sequence[th.Tensor], tau: float) -> None:
+    """
+    SB3's ``polyak_update`` (``target = (1 - tau) * target + tau * param``), with the same two operations on every
+    tensor in two fused multi-tensor kernels instead of a Python loop of two kernels per tensor; bit for bit the same.
+
+    :param params: the online tensors
+    :param target_params: the target tensors, updated in place
+    :param tau: the soft update coefficient, in [0, 1]
+    """
+    if len(params) != len(target_params):
+        raise ValueError(f"params and target_params differ in length: {len(params)} != {len(target_params)}")
+    if params:
+        targets = list(target_params)
+        th._foreach_mul_(targets, 1 - tau)
+        th._foreach_add_(targets, list(params), alpha=tau)
+
+
+# --- the soft target's evaluation ------------------------------------------------------------------------------
+
+
+def fused_linear_relu_available(device: th.device) -> bool:
+    """:return: whether oneDNN's linear with a ReLU post-op (what torch.compile itself emits on the CPU) runs here"""
+    return (
+        device.type == "cpu"
+        and th.backends.mkldnn.is_available()
+        and hasattr(th.ops.mkldnn, "_linear_pointwise")
+        and th.ops.mkldnn._is_mkldnn_bf16_supported()
+    )
+
+
+def fast_bfloat16(device: th.device) -> tuple[bool, str]:
+    """
+    Whether this device multiplies bfloat16 matrices much faster than float32 ones: a CPU with AMX tiles (Intel
+    Sapphire Rapids and later), where oneDNN's bfloat16 products run on them, or a CUDA device with bfloat16. AVX-512
+    BF16 alone only converts and dot-products pairs, so it stays float32.
+
+    :param device: the device the critic lives on
+    :return: the answer, and the reason in words (shown at ``verbose=1``)
+    """
+    if device.type == "cuda":
+        name = th.cuda.get_device_name(device)
+        return (True, f"{name} supports bfloat16") if th.cuda.is_bf16_supported() else (False, f"{name} has no bfloat16")
+    if device.type == "cpu":
+        amx = getattr(th.cpu, "_is_amx_tile_supported", lambda: False)()
+        return (True, "CPU with AMX") if amx and fused_linear_relu_available(device) else (False, "CPU without AMX")
+    return False, f"no bfloat16 rule for device type {device.type!r}"
+
+
+def resolve_precision(precision: str, device: th.device, relu_critic: bool = True) -> tuple[str, str]:
+    """
+    Turn ``target_precision`` into the precision that runs: ``"auto"`` picks ``"bfloat16"`` where
+    :func:`fast_bfloat16` says it pays off and the critic is a ReLU network, ``"float32"`` elsewhere.
+
+    :param precision: ``"auto"``, ``"float32"`` or ``"bfloat16"``
+    :param device: the device the critic lives on
+    :param relu_critic: whether the critic's activation is ReLU, the only one the bfloat16 path computes
+    :return: the resolved precision, and why
+    """
+    if precision != "auto":
+        return precision, "set explicitly"
+    if not relu_critic:
+        return "float32", "the bfloat16 path computes ReLU critics only"
+    fast, reason = fast_bfloat16(device)
+    return ("bfloat16" if fast else "float32"), reason
+
+
+class ParticleQEvaluator:
+    """
+    ``critic.q_particles(features, particles)`` without autograd, the same function computed faster.
+
+    - ``"float32"``: the reference's kernels in the reference's order, bit for bit, but each B x N activation goes
+      into a buffer kept between calls. On the CPU a fresh tensor of that size costs as much as the product that
+      fills it (its pages are faulted in every time).
+    - ``"bfloat16"``: the hidden products run on a bfloat16 copy of the weights (several times faster on CPUs with
+      AMX and on GPUs; Q within about 0.1% of the exact value). The first layer's two small parts are added and
+      rectified in float32 and only then cast; the last layer (to one Q-value) runs in float32, since a bfloat16
+      output would round Q itself to 8 significant bits. The copy is refreshed by :meth:`sync`.
+
+    :param critic: the critic to evaluate
+    :param precision: ``"float32"`` or ``"bfloat16"`` (already resolved, see :func:`resolve_precision`)
+    """
+
+    def __init__(self, critic: "ParticleCritic", precision: str = "float32") -> None:
+        if precision not in ("float32", "bfloat16"):
+            raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
+        self.critic = critic
+        # Each head is ReLU, Linear, ..., Linear(-> 1), in a ModuleList that does not say so.
+        self._heads: list[list[nn.Module]] = [list(cast(nn.Sequential, head)) for head in critic.heads]
+        self._last_layers = [cast(nn.Linear, head[-1]) for head in self._heads]
+        self.precision = precision
+        self._workspaces: dict[str, th.Tensor] = {}
+        self._sources: list[th.Tensor] = []
+        self._copies: list[th.Tensor] = []
+        self._hidden_bf16: list[list[tuple[th.Tensor, th.Tensor]]] = []
+        self._fused = False
+        if precision == "bfloat16":
+            self._setup_bfloat16()
+
+    def _setup_bfloat16(self) -> None:
+        self._fused = fused_linear_relu_available(self.critic.device)
+        if not self.critic.relu_heads:
+            raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
+        for modules in self._heads:
+            layers = []
+            # The middle Linears of ReLU, Linear, ReLU, ..., Linear(-> 1), each followed by a ReLU.
+            for module in modules[1:-1]:
+                if isinstance(module, nn.Linear):
+                    weight, bias = module.weight.detach().to(th.bfloat16), module.bias.detach().to(th.bfloat16)
+                    self._sources += [module.weight, module.bias]
+                    self._copies += [weight, bias]
+                    layers.append((weight, bias))
+            self._hidden_bf16.append(layers)
+
+    @th.no_grad()
+    def sync(self) -> None:
+        """Copy the critic's current float32 weights into the bfloat16 copy (nothing to do in float32)."""
+        if self._copies:
+            th._foreach_copy_(self._copies, self._sources)
+
+    @th.no_grad()
+    def __call__(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        """
+        :param features: extracted features, shape ``(B, F)``, float32
+        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``, float32
+        :return: float32 Q-values of shape ``(n_critics, B, N)``, a new tensor
+        """
+        if self.precision == "float32":
+            return self._float32(features, particles)
+        return self._bfloat16(features, particles)
+
+    def __getstate__(self) -> dict:
+        # Workspaces are scratch memory, not state.
+        return {**self.__dict__, "_workspaces": {}}
+
+    def _workspace(self, name: str, shape: tuple[int, ...], dtype: th.dtype, device: th.device) -> th.Tensor:
+        buffer = self._workspaces.get(name)
+        # A buffer made in inference mode (acting) cannot be written outside it: a change of mode makes a new one.
+        if (
+            buffer is None
+            or buffer.is_inference() != th.is_inference_mode_enabled()
+            or (buffer.shape, buffer.dtype, buffer.device) != (shape, dtype, device)
+        ):
+            buffer = self._workspaces[name] = th.empty(shape, dtype=dtype, device=device)
+        return buffer
+
+    def _float32(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        n_states, n_particles = features.shape[0], particles.shape[-2]
+        q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
+        for index, (state_layer, action_layer, head, last) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self._heads, self._last_layers, strict=True)
+        ):
+            state_part, action_part = state_layer(features), action_layer(particles)
+            first = self._workspace("first", (n_states, n_particles, state_part.shape[1]), features.dtype, features.device)
+            hidden = th.add(state_part.unsqueeze(1), per_state(action_part), out=first).view(n_states * n_particles, -1)
+            for position, module in enumerate(head[:-1]):
+                if isinstance(module, nn.Linear):
+                    shape = (hidden.shape[0], module.out_features)
+                    output = self._workspace(f"linear{position}", shape, hidden.dtype, hidden.device)
+                    # The kernel that nn.Linear itself runs on a 2-D input with a bias.
+                    hidden = th.addmm(module.bias, hidden, module.weight.t(), out=output)
+                elif isinstance(module, nn.ReLU):
+                    hidden = hidden.relu_()
+                else:
+                    hidden = module(hidden)
+            q_values[index] = th.addmm(last.bias, hidden, last.weight.t()).view(n_states, n_particles)
+        return q_values
+
+    def _bfloat16(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
+        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[-2])
+        for index, (state_layer, action_layer, layers, last) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self._last_layers, strict=True)
+        ):
+            hidden = self._first_layer(state_layer(features), action_layer(particles))
+            for weight, bias in layers:
+                if self._fused:
+                    hidden = th.ops.mkldnn._linear_pointwise(hidden, weight, bias, "relu", [], "")
+                else:
+                    hidden = F.linear(hidden, weight, bias).relu_()
+            q_values[index] = self._last_layer(hidden, last.weight, last.bias).view(q_values.shape[1:])
+        return q_values
+
+    def _first_layer(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
+        """ReLU of the broadcast sum in float32, block by block of whole states, each cast to bfloat16 as it is made."""
+        action_part = per_state(action_part)
+        n_states, n_particles, width = state_part.shape[0], action_part.shape[1], state_part.shape[1]
+        output = self._workspace("first_bf16", (n_states, n_particles, width), th.bfloat16, state_part.device)
+        step = max(1, BLOCK_BYTES // (4 * n_particles * width))
+        block = self._workspace("first_block", (step, n_particles, width), state_part.dtype, state_part.device)
+        for start in range(0, n_states, step):
+            stop = min(start + step, n_states)
+            actions = action_part if action_part.shape[0] == 1 else action_part[start:stop]
+            summed = th.add(state_part[start:stop].unsqueeze(1), actions, out=block[: stop - start])
+            output[start:stop].copy_(summed.relu_())
+        return output.view(n_states * n_particles, width)
+
+    def _last_layer(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        """The single-output layer in float32: each block of bfloat16 rows cast into a small buffer, then multiplied."""
+        n_rows, width = hidden.shape
+        output = hidden.new_empty((n_rows, 1), dtype=weight.dtype)
+        step = max(1, BLOCK_BYTES // (4 * width))
+        block = self._workspace("last_block", (step, width), weight.dtype, hidden.device)
+        for start in range(0, n_rows, step):
+            stop = min(start + step, n_rows)
+            rows = block[: stop - start].copy_(hidden[start:stop])
+            th.addmm(bias, rows, weight.t(), out=output[start:stop])
+        return output
+
+
+# --- acting on one state, in numpy -----------------------------------------------------------------------------
+
+
+def array(tensor: th.Tensor) -> Array:
+    """:return: a numpy view of a CPU tensor's memory"""
+    return tensor.detach().numpy()
+
+
+class CriticArrays:
+    """
+    Numpy views of a ReLU critic's weights. They share the weights' memory, so an optimizer's in-place steps show in
+    them; they are made again only when a parameter's storage changes (a move, a change of dtype, or a parameter
+    replaced, as ``load_state_dict(..., assign=True)`` replaces them).
+
+    :param critic: the critic
+    """
+
+    def __init__(self, critic: "ParticleCritic") -> None:
+        self.critic = critic
+        # Where each parameter lives (found at the first refresh), read again at each refresh: a module's parameter
+        # may be replaced by another.
+        self._slots: list[tuple[nn.Module, str]] | None = None
+        self._storage: list[int] = []
+        self._in_numpy = False
+
+    def __getstate__(self) -> dict:
+        # Views are not state: a copy makes its own at its first use.
+        return {"critic": self.critic}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["critic"])  # type: ignore[misc]  # the state is the critic alone
+
+    def applies(self, rows: th.Tensor) -> bool:
+        """
+        :param rows: what is to be evaluated: the state's features, or the action to refine
+        :return: whether the numpy path takes it: one row, a ReLU critic, float32 on a CPU, and weight matrices that
+            numpy multiplies in the calling thread
+        """
+        return (
+            rows.shape[0] == 1
+            and rows.device.type == "cpu"
+            and rows.dtype == th.float32
+            and self.critic.relu_heads
+            and self._refresh()
+        )
+
+    def _refresh(self) -> bool:
+        """
+        Make the views again where a parameter's storage changed (dtype, device and size change only with it).
+
+        :return: whether every parameter is a float32 CPU tensor small enough for numpy's calling thread
+        """
+        if self._slots is None:
+            self._slots = [
+                (module, name)
+                for module in self.critic.modules()
+                for name, value in module._parameters.items()
+                if value is not None
+            ]
+        parameters = [cast(th.Tensor, module._parameters[name]) for module, name in self._slots]
+        storage = [parameter.data_ptr() for parameter in parameters]
+        if storage == self._storage:
+            return self._in_numpy
+        self._storage = storage
+        self._in_numpy = all(
+            parameter.dtype == th.float32 and parameter.device.type == "cpu" and parameter.numel() <= MAX_WEIGHT_SIZE
+            for parameter in parameters
+        )
+        if self._in_numpy:
+            critic = self.critic
+            linears = [[m for m in cast(nn.Sequential, head) if isinstance(m, nn.Linear)] for head in critic.heads]
+            self.state_layers = [(array(layer.weight), array(layer.bias)) for layer in critic.state_layers]  # type: ignore[arg-type]
+            self.action_weights = [array(cast(nn.Linear, layer).weight) for layer in critic.action_layers]
+            self.hidden = [
+                [(array(head[i].weight), array(head[i].bias)) for head in linears] for i in range(len(linears[0]) - 1)
+            ]
+            # Views (a row, a 1-vector): an element taken here would be a copy, stale after the next step.
+            self.last = [(array(head[-1].weight)[0], array(head[-1].bias)) for head in linears]
+        return self._in_numpy
+
+
+class NumpyMeanQ:
+    """
+    Q averaged over the critics, and its gradient in the action, for one state: what
+    ``ParticleCritic.mean_q_and_gradient`` computes for one row. Its activations are vectors, the critics' units side
+    by side, so that the action part of all of them is one product; the deeper layers are multiplied critic by
+    critic, each into its slice of one buffer.
+
+    :param weights: the critic's weights, their views current (:meth:`CriticArrays.applies` refreshes them)
+    :param features: extracted features of the state, shape ``(1, F)``
+    """
+
+    def __init__(self, weights: CriticArrays, features: th.Tensor) -> None:
+        if features.shape[0] != 1:
+            raise ValueError(f"NumpyMeanQ evaluates one state, got features of shape {tuple(features.shape)}")
+        self.n_critics = len(weights.state_layers)
+        state = array(features)[0]
+        # (C H1,): each critic's state part, and (C H1, D): the action weights of all critics.
+        self.state_part = np.concatenate([np.dot(weight, state) + bias for weight, bias in weights.state_layers])
+        self.action_weight = np.concatenate(weights.action_weights)
+        # Per layer: the critics' weights (each (out, in)) and their biases side by side.
+        self.hidden = [
+            ([weight for weight, _ in layer], np.concatenate([bias for _, bias in layer])) for layer in weights.hidden
+        ]
+        # The mean over the critics, folded into the last layer.
+        self.last_weight = np.concatenate([weight for weight, _ in weights.last]) / self.n_critics
+        self.last_bias = sum(bias[0] for _, bias in weights.last) / self.n_critics
+
+    def _per_critic(self, vector: Array, weights: list[Array], forward: bool) -> Array:
+        """:return: each critic's slice of ``vector`` through its weight (``W x`` forward, ``x W`` backward), side by side"""
+        out_width, width = weights[0].shape if forward else weights[0].shape[::-1]
+        output = np.empty(out_width * len(weights), dtype=vector.dtype)
+        for i, weight in enumerate(weights):
+            part, out = vector[i * width : (i + 1) * width], output[i * out_width : (i + 1) * out_width]
+            if forward:
+                np.dot(weight, part, out=out)
+            else:
+                np.dot(part, weight, out=out)
+        return output
+
+    def forward(self, action: Array) -> tuple[float, list[Array]]:
+        """
+        :param action: the action, shape ``(D,)``
+        :return: ``Q`` and the activations of every hidden layer, which :meth:`gradient` takes
+        """
+        hidden = np.dot(self.action_weight, action)
+        hidden += self.state_part
+        np.maximum(hidden, 0, out=hidden)
+        activations = [hidden]
+        for weights, bias in self.hidden:
+            output = self._per_critic(hidden, weights, forward=True)
+            output += bias
+            hidden = np.maximum(output, 0, out=output)
+            activations.append(hidden)
+        return float(np.dot(hidden, self.last_weight) + self.last_bias), activations
+
+    def gradient(self, activations: list[Array]) -> Array:
+        """
+        :param activations: what :meth:`forward` returned for an action
+        :return: ``dQ/da (D,)`` at that action
+        """
+        # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
+        back = self.last_weight * (activations[-1] > 0)
+        for (weights, _), activation in zip(reversed(self.hidden), reversed(activations[:-1]), strict=True):
+            back = self._per_critic(back, weights, forward=False)
+            back *= activation > 0
+        return np.dot(back, self.action_weight)
+
+    def values(self, actions: Array) -> Array:
+        """
+        :param actions: actions, shape ``(N, D)``
+        :return: ``Q`` at each, shape ``(N,)``: a forward pass per row, so that every product stays a matrix-vector
+            one (numpy's BLAS may start threads of its own for a product of several rows, even a small one)
+        """
+        return np.array([self.forward(action)[0] for action in actions], dtype=np.float32)
+
+
+def refine_action(mean_q: NumpyMeanQ, action: Array, n_steps: int, step_size: float) -> Array:
+    """
+    ``refinement.refine_actions`` for one state, in numpy. With one row, whether a step is taken is a Python
+    comparison, not a masked update, and the backward pass runs only where it is used: a rejected candidate's
+    gradient never is (the next step leaves from the same action, along the same gradient), nor is the last one's.
+
+    :param mean_q: Q of the state
+    :param action: the starting action, shape ``(D,)``
+    :param n_steps: number of steps (0: a copy of the action)
+    :param step_size: length of the first step, in the scaled action space
+    :return: the refined action, a new array of shape ``(D,)``
+    """
+    current = action.copy()
+    if n_steps == 0:
+        return current
+    q_current, activations = mean_q.forward(current)
+    gradient = mean_q.gradient(activations)
+    for step in range(n_steps):
+        norm = math.sqrt(float(np.dot(gradient, gradient)))
+        candidate = current + np.float32(step_size / max(norm, GRADIENT_EPSILON)) * gradient
+        np.minimum(candidate, 1.0, out=candidate)
+        np.maximum(candidate, -1.0, out=candidate)
+        q_candidate, activations = mean_q.forward(candidate)
+        if q_candidate > q_current:
+            current, q_current = candidate, q_candidate
+            if step < n_steps - 1:
+                gradient = mean_q.gradient(activations)
+        else:
+            step_size /= 2
+    return current
