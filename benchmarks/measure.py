@@ -1,8 +1,9 @@
 """Re-measure the timings of ``benchmarks/results`` into measurement records; ``python -m benchmarks all`` renders them.
 
-Usage: ``python -m benchmarks.measure {speed,profile,acting,cost-rates,export,startup} [options]``. Measure on an otherwise
-idle machine: a second busy core changes a rate by up to 4x.
+Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,cost-rates,export,startup} [options]``.
+Measure on an otherwise idle machine: a second busy core changes a rate by up to 4x.
 
+- ``fast-paths``: what each fast path of ``sb3_sap.sap.fast`` buys: the defaults with it, and with its reference.
 - ``speed``: steps/s of SAC, TD3, DDPG and SAP (its defaults, the paper's configuration and the speed options),
   and predict() latency, on HalfCheetah-v4.
 - ``profile``: where one step goes, phase by phase, at the defaults and with the paper's configuration.
@@ -409,7 +410,81 @@ def startup(args: argparse.Namespace, folder: Path) -> None:
     )
 
 
+def fast_path_variants() -> dict[str, Callable[[], contextlib.AbstractContextManager]]:
+    """:return: each fast path of ``sb3_sap.sap.fast`` turned off (its reference in its place), by name"""
+    from stable_baselines3.common.utils import polyak_update
+
+    from sb3_sap.sap import fast, particles, sap
+
+    @contextlib.contextmanager
+    def patched(*changes: tuple[Any, str, Any]) -> Iterator[None]:
+        saved = [(owner, name, getattr(owner, name)) for owner, name, _ in changes]
+        for owner, name, value in changes:
+            setattr(owner, name, value)
+        try:
+            yield
+        finally:
+            for owner, name, value in saved:
+                setattr(owner, name, value)
+
+    def reference_q(self: Any, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
+        return self.critic.q_particles(features, actions)
+
+    return {
+        "all fast paths (the defaults)": contextlib.nullcontext,
+        "float32 evaluator -> critic.q_particles": lambda: patched((fast.ParticleQEvaluator, "_float32", reference_q)),
+        "acting in numpy -> torch": lambda: patched((fast.CriticArrays, "applies", lambda self, rows: False)),
+        "fused Polyak update -> SB3's polyak_update": lambda: patched(
+            (sap, "fused_polyak_update", polyak_update), (particles, "fused_polyak_update", polyak_update)
+        ),
+    }
+
+
+def fast_paths(args: argparse.Namespace, folder: Path) -> None:
+    """Each fast path's gain: the defaults' steps/s and one-state predict latency with it, and with its reference."""
+    model = build("sap", {"target_precision": "float32"}, args.learning_starts, folder)
+    model.learn(args.learning_starts + OFF_POLICY_SLICE)
+    variants = fast_path_variants()
+    rates: dict[str, list[float]] = {name: [] for name in variants}
+    latency: dict[str, list[float]] = {name: [] for name in variants}
+    obs = model.observation_space.sample()
+    for round_index in range(args.rounds):
+        for name, variant in variants.items():
+            with variant():
+                steps, start = 0, time.perf_counter()
+                while (elapsed := time.perf_counter() - start) < args.seconds or not steps:
+                    model.learn(OFF_POLICY_SLICE, reset_num_timesteps=False)
+                    steps += OFF_POLICY_SLICE
+                rates[name].append(steps / elapsed)
+                latency[name].append(median_ms(lambda: model.predict(obs, deterministic=True), 300))
+        print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
+    base = next(iter(variants))
+    rows = []
+    for name in variants:
+        # Each round's ratio to the same round's defaults: the VM's speed changes between rounds.
+        speed = statistics.median(rate / ref for rate, ref in zip(rates[name], rates[base], strict=True))
+        slower = statistics.median(ms / ref for ms, ref in zip(latency[name], latency[base], strict=True))
+        rows.append(
+            [
+                name,
+                f"{statistics.median(rates[name]):.1f}",
+                f"{speed:.2f}x",
+                f"{statistics.median(latency[name]):.3f}",
+                f"{slower:.2f}x",
+            ]
+        )
+    setting = (
+        f"{CHEETAH}, SAP's defaults with target_precision='float32' (the bfloat16 path needs AMX to pay), one model, "
+        f"{args.rounds} rounds: in each, every variant trains for at least {args.seconds:g} s and times 300 deterministic "
+        "predict() calls on one observation. Ratios are medians of each round's ratio to the same round's defaults."
+    )
+    columns = ["variant", "steps/s (median)", "steps/s / defaults", "predict 1 obs (ms)", "latency / defaults"]
+    after = ["A fast path stays where turning it off costs at least 10% of steps/s or of one-state latency."]
+    write_measurement(args.out / "fast_paths.fast-paths.json", provenance(setting), columns, rows, after)
+
+
 MEASURES = {
+    "fast-paths": fast_paths,
     "speed": speed,
     "profile": profile,
     "acting": acting,

@@ -48,7 +48,7 @@ def test_train_uses_the_package_hyperparameters(trained):
     model = SAP.load(run_dir / "Pendulum-v1.zip")
     # sap.yml's Pendulum-v1 entry, found without --conf-file.
     assert model.policy.n_particles == 16 and model.d_min == 0.05 and model.num_timesteps == 300
-    assert saved_config(run_dir)["n_particles"] == 16
+    assert "n_particles=16" in saved_config(run_dir)["policy_kwargs"]
     assert (run_dir / "evaluations.npz").exists()
 
 
@@ -58,13 +58,15 @@ def test_train_with_the_paper_file(tmp_path):
     paper_file = ["--conf-file", str(PAPER_HYPERPARAMS_PATH)]
     run([sys.executable, "-m", "rl_zoo3.train", "--algo", "sap", *TINY, "-f", "logs", *paper_file], cwd=tmp_path)
     model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
-    assert model.policy.n_particles == PAPER_HYPERPARAMS["n_particles"] and model.policy.net_arch == [400, 300, 300]
+    assert model.policy.n_particles == PAPER_HYPERPARAMS["policy_kwargs"]["n_particles"]
+    assert model.policy.net_arch == [400, 300, 300]
 
 
 @pytest.mark.slow
 def test_rl_zoo3_cli_and_conf_file(tmp_path):
     conf = tmp_path / "mine.yml"
-    conf.write_text(yaml.safe_dump({"Pendulum-v1": {"policy": "MlpPolicy", "n_timesteps": 200, "n_particles": 4}}))
+    entry = {"policy": "MlpPolicy", "n_timesteps": 200, "policy_kwargs": "dict(n_particles=4)"}
+    conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
     # The console script of the environment that runs the tests, whether or not it is activated.
     rl_zoo3_script = str(Path(sys.executable).parent / "rl_zoo3")
     run([rl_zoo3_script, "train", "--algo", "sap", *TINY, "-f", "logs", "--conf-file", str(conf)], cwd=tmp_path)
