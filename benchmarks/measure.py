@@ -412,9 +412,7 @@ def startup(args: argparse.Namespace, folder: Path) -> None:
 
 def fast_path_variants() -> dict[str, Callable[[], contextlib.AbstractContextManager]]:
     """:return: each fast path of ``sb3_sap.sap.fast`` turned off (its reference in its place), by name"""
-    from stable_baselines3.common.utils import polyak_update
-
-    from sb3_sap.sap import fast, particles, sap
+    from sb3_sap.sap import fast
 
     @contextlib.contextmanager
     def patched(*changes: tuple[Any, str, Any]) -> Iterator[None]:
@@ -434,9 +432,6 @@ def fast_path_variants() -> dict[str, Callable[[], contextlib.AbstractContextMan
         "all fast paths (the defaults)": contextlib.nullcontext,
         "float32 evaluator -> critic.q_particles": lambda: patched((fast.ParticleQEvaluator, "_float32", reference_q)),
         "acting in numpy -> torch": lambda: patched((fast.CriticArrays, "applies", lambda self, rows: False)),
-        "fused Polyak update -> SB3's polyak_update": lambda: patched(
-            (sap, "fused_polyak_update", polyak_update), (particles, "fused_polyak_update", polyak_update)
-        ),
     }
 
 

@@ -214,6 +214,8 @@ TABLES = [
     # The paper's configuration phase by phase on a CPU with AMX, from a script since replaced by `measure profile`.
     measured("throughput.md", "profile-amx", "profile"),
     measured("export.md", "export", "export"),
+    # What each fast path of sb3_sap/sap/fast.py buys, against its reference.
+    measured("fast_paths.md", "fast-paths", "fast-paths"),
     measured("startup.md", "startup", "startup"),
     measured("ent_coef_auto.md", "ent-coef-fraction"),
     measured("ent_coef_auto.md", "ent-coef-Pendulum-v1"),

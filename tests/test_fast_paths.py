@@ -140,20 +140,3 @@ def test_fast_path_models_save_and_load(tmp_path):
     loaded = SAP.load(tmp_path / "fast.zip", env=model.get_env())
     assert loaded.target_precision == "bfloat16" and loaded.target_evaluator.precision == "bfloat16"
     loaded.learn(20, reset_num_timesteps=False)
-
-
-def test_fused_polyak_update_is_bitwise_sb3s():
-    from stable_baselines3.common.utils import polyak_update
-
-    from sb3_sap.sap.fast import fused_polyak_update
-
-    th.manual_seed(0)
-    params = [th.randn(40, 30), th.randn(30), th.randn(7, 1)]
-    targets = [th.randn_like(p) for p in params]
-    expected = [t.clone() for t in targets]
-    for _ in range(3):
-        polyak_update(params, expected, 0.001)
-        fused_polyak_update(params, targets, 0.001)
-    assert all(th.equal(a, b) for a, b in zip(targets, expected, strict=True))
-    with pytest.raises(ValueError, match="length"):
-        fused_polyak_update(params, targets[:2], 0.5)

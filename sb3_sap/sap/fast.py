@@ -8,11 +8,9 @@ SAP's fast paths. Each computes what a reference in the other modules computes, 
   every gradient step.
 - :class:`CriticArrays`, :class:`NumpyMeanQ`, :func:`refine_action`: acting on one state in numpy, where a torch
   operation's fixed cost is most of the time of the small products (``refinement.refine_actions`` is the reference).
-- :func:`fused_polyak_update`: SB3's ``polyak_update`` in two multi-tensor kernels, bit for bit.
 """
 
 import math
-from collections.abc import Sequence
 from typing import TYPE_CHECKING, cast
 
 import numpy as np
@@ -40,24 +38,6 @@ Array = NDArray[np.float32]
 def per_state(action_part: th.Tensor) -> th.Tensor:
     """:return: the action part of the first layer as ``(B or 1, N, H)``, from ``(N, H)`` (shared) or ``(B, N, H)``"""
     return action_part if action_part.dim() == 3 else action_part.unsqueeze(0)
-
-
-@th.no_grad()
-def fused_polyak_update(params: Sequence[th.Tensor], target_params: Sequence[th.Tensor], tau: float) -> None:
-    """
-    SB3's ``polyak_update`` (``target = (1 - tau) * target + tau * param``), with the same two operations on every
-    tensor in two fused multi-tensor kernels instead of a Python loop of two kernels per tensor; bit for bit the same.
-
-    :param params: the online tensors
-    :param target_params: the target tensors, updated in place
-    :param tau: the soft update coefficient, in [0, 1]
-    """
-    if len(params) != len(target_params):
-        raise ValueError(f"params and target_params differ in length: {len(params)} != {len(target_params)}")
-    if params:
-        targets = list(target_params)
-        th._foreach_mul_(targets, 1 - tau)
-        th._foreach_add_(targets, list(params), alpha=tau)
 
 
 # --- the soft target's evaluation ------------------------------------------------------------------------------

@@ -3,9 +3,8 @@
 import math
 
 import torch as th
+from stable_baselines3.common.utils import polyak_update
 from torch import nn
-
-from sb3_sap.sap.fast import fused_polyak_update
 
 # Constants of the authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and how many
 # uniform candidates are offered for each particle that is re-drawn.
@@ -232,7 +231,7 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def update_targets_(self, tau: float) -> None:
         """Polyak-average the target particles towards the online ones."""
-        fused_polyak_update([self.means, self.stds], [self.target_means, self.target_stds], tau)
+        polyak_update([self.means, self.stds], [self.target_means, self.target_stds], tau)
 
     @th.no_grad()
     def diagnostics(self, d_min: float) -> dict[str, th.Tensor]:

@@ -19,7 +19,7 @@ from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
-from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, update_learning_rate
+from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
@@ -33,7 +33,7 @@ from sb3_sap.sap.checks import (
     parse_ent_coef,
     policy_settings,
 )
-from sb3_sap.sap.fast import ParticleQEvaluator, fused_polyak_update, resolve_precision
+from sb3_sap.sap.fast import ParticleQEvaluator, resolve_precision
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
     POLICY_SETTING_DEFAULTS,
@@ -555,9 +555,9 @@ class SAP(OffPolicyAlgorithm):
 
             self._n_updates += 1
             if self._n_updates % self.target_update_interval == 0:
-                fused_polyak_update(self._critic_params, self._critic_target_params, self.tau)
+                polyak_update(self._critic_params, self._critic_target_params, self.tau)
                 # Running statistics are copied, not averaged.
-                fused_polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
                 self.target_evaluator.sync()
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
