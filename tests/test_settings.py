@@ -28,13 +28,18 @@ def test_a_policy_setting_as_an_argument_of_sap_is_refused():
     [
         (dict(), dict(ent_coef=0.5), "ent_coef"),
         (dict(ent_coef="auto"), dict(ent_coef=0.1), "ent_coef"),
-        (dict(ent_coef=0.5), dict(ent_coef=0.5), "ent_coef"),
         (dict(), dict(particle_learning_rate=0.5), "particle_learning_rate"),
     ],
 )
 def test_sap_arguments_in_policy_kwargs_are_sent_to_the_argument(arguments, policy_kwargs, name):
     with pytest.raises(ValueError, match=rf"policy_kwargs\['{name}'\]=.* give it as SAP\({name}=\.\.\.\)"):
         SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=policy_kwargs, **arguments)
+
+
+def test_a_models_own_policy_kwargs_build_another():
+    model = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.5, policy_kwargs=dict(n_particles=4))
+    other = SAP("MlpPolicy", "Pendulum-v1", ent_coef=0.5, policy_kwargs=model.policy_kwargs)
+    assert other.policy.n_particles == 4 and other.policy.ent_coef_tensor.item() == 0.5
 
 
 def test_a_model_built_from_policy_kwargs_saves_and_loads(tmp_path):

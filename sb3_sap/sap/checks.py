@@ -137,10 +137,16 @@ def check_hyperparameters(values: dict[str, Any], policy_kwargs: dict[str, Any])
         )
 
 
-def check_policy_kwargs(policy_kwargs: dict[str, Any]) -> None:
-    """Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives: there is one route for each."""
+def check_policy_kwargs(policy_kwargs: dict[str, Any], **own: Any) -> None:
+    """
+    Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives (there is one route for each), unless
+    it only repeats SAP's value, as the ``policy_kwargs`` of a model does.
+
+    :param policy_kwargs: the caller's ``policy_kwargs``
+    :param own: the values SAP gives the policy for ``OWN_POLICY_ARGUMENTS``
+    """
     for name in OWN_POLICY_ARGUMENTS:
-        if name in policy_kwargs:
+        if name in policy_kwargs and policy_kwargs[name] != own[name]:
             raise ValueError(
                 f"policy_kwargs[{name!r}]={policy_kwargs[name]!r}: {name} is an argument of SAP, so give it as "
                 f"SAP({name}=...) and leave it out of policy_kwargs"

@@ -231,8 +231,13 @@ class SAP(OffPolicyAlgorithm):
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
         self.target_precision_: str | None = None
-        check_policy_kwargs(policy_kwargs or {})
         self._check_hyperparameters(policy_kwargs or {})
+        # What the policy gets from SAP's own arguments: a caller's policy_kwargs may only repeat it.
+        check_policy_kwargs(
+            policy_kwargs or {},
+            ent_coef=parse_ent_coef(ent_coef)[0],
+            particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
+        )
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
