@@ -205,6 +205,8 @@ TABLES = [
     measured("throughput.md", "speed-defaults-8-2-threads", "speed"),
     # The defaults once one state acts in numpy (the particles' Q-values as well as the refinement), at one thread.
     measured("throughput.md", "speed-numpy-acting", "speed"),
+    # The defaults beside SAC once the library was six modules: the refactor kept the ratio.
+    measured("throughput.md", "speed-six-modules", "speed"),
     # Where acting in numpy pays: one observation's latency by N, in numpy and through torch.
     measured("throughput.md", "acting", "acting"),
     # The same measurement on a CPU with AMX, before the defaults changed (its "SAP defaults" had no refinement).
