@@ -8,7 +8,6 @@ import numpy as np
 from gymnasium import spaces
 
 from sb3_sap.sap.fast import TARGET_PRECISIONS
-from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS
 
 PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
 RESAMPLING_MODES = ("random", "dpp", "none")
@@ -106,26 +105,18 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
-def policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """
-    :param policy_kwargs: SAP's ``policy_kwargs``
-    :return: the value of each of the policy's settings of the method: the given one, or the policy's default
-    """
-    return {name: policy_kwargs.get(name, default) for name, default in POLICY_SETTING_DEFAULTS.items()}
-
-
-def check_hyperparameters(values: dict[str, Any], policy_kwargs: dict[str, Any]) -> None:
+def check_hyperparameters(values: dict[str, Any], settings: dict[str, Any]) -> None:
     """
     Raise a ValueError that names the parameter for each value SAP cannot run with.
 
     :param values: the value of each of ``HYPERPARAMETER_RULES``, and ``ent_coef``
-    :param policy_kwargs: SAP's ``policy_kwargs``, whose settings of the method are checked too
+    :param settings: the policy's settings of the method (``policies.policy_settings`` of SAP's ``policy_kwargs``)
     """
     for name, (valid, what) in HYPERPARAMETER_RULES.items():
         if not valid(values[name]):
             raise ValueError(f"{name} must be {what}, got {values[name]!r}")
     parse_ent_coef(values["ent_coef"])
-    for name, value in policy_settings(policy_kwargs).items():
+    for name, value in settings.items():
         valid, what = POLICY_SETTING_RULES[name]
         if not valid(value):
             raise ValueError(f"policy_kwargs[{name!r}] must be {what}, got {value!r}")
@@ -160,6 +151,16 @@ def check_action_space(action_space: spaces.Space | None) -> None:
         raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")
 
 
+def non_finite(value: np.ndarray | dict[str, np.ndarray]) -> tuple[str | None, np.ndarray] | None:
+    """:return: the first float array of ``value`` (an array, or a dict of them) that holds a NaN or an infinity, and
+    its key (None for an array), or None where there is none"""
+    for key, array in value.items() if isinstance(value, dict) else [(None, value)]:
+        array = np.asarray(array)
+        if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
+            return key, array
+    return None
+
+
 def check_finite(name: str, value: np.ndarray | dict[str, np.ndarray] | None, step: int) -> None:
     """
     Raise a ValueError when an observation or a reward from the environment holds a NaN or an infinity.
@@ -168,12 +169,9 @@ def check_finite(name: str, value: np.ndarray | dict[str, np.ndarray] | None, st
     :param value: an array with one row per env, or a dict of them (Dict observations)
     :param step: the model's ``num_timesteps``, for the message
     """
-    if value is None:
-        return
-    for key, array in value.items() if isinstance(value, dict) else [(None, value)]:
-        array = np.asarray(array)
-        if not np.issubdtype(array.dtype, np.floating) or np.isfinite(array).all():
-            continue
+    found = None if value is None else non_finite(value)
+    if found is not None:
+        key, array = found
         what = name if key is None else f"{name}[{key!r}]"
         raise ValueError(
             f"The environment returned a non-finite {what} at step {step}: {array.tolist()}. "

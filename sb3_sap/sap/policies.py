@@ -20,6 +20,7 @@ from stable_baselines3.common.torch_layers import (
 from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
+from sb3_sap.sap.checks import non_finite
 from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, ParticleQEvaluator, per_state, refine_action
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.refinement import QAndGradient, autograd_q_and_gradient, refine_actions
@@ -403,14 +404,14 @@ class ActionParticlePolicy(BasePolicy):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """SB3's ``predict``, which first refuses an observation that holds a NaN or an infinity."""
-        for key, value in observation.items() if isinstance(observation, dict) else [(None, observation)]:
-            array = np.asarray(value)
-            if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
-                what = "observation" if key is None else f"observation[{key!r}]"
-                raise ValueError(
-                    f"predict() got a non-finite {what}: {array.tolist()}. SAP's policy compares Q-values at its "
-                    "particles, which a NaN or an infinity makes meaningless"
-                )
+        found = non_finite(observation)
+        if found is not None:
+            key, array = found
+            what = "observation" if key is None else f"observation[{key!r}]"
+            raise ValueError(
+                f"predict() got a non-finite {what}: {array.tolist()}. SAP's policy compares Q-values at its "
+                "particles, which a NaN or an infinity makes meaningless"
+            )
         return super().predict(observation, state, episode_start, deterministic)
 
     def unscale_action(self, scaled_action: np.ndarray) -> np.ndarray:
@@ -514,6 +515,14 @@ POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "ref
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }
+
+
+def policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param policy_kwargs: SAP's ``policy_kwargs``
+    :return: the value of each of the policy's settings of the method: the given one, or the policy's default
+    """
+    return {name: policy_kwargs.get(name, default) for name, default in POLICY_SETTING_DEFAULTS.items()}
 
 
 class CnnPolicy(ActionParticlePolicy):

@@ -31,7 +31,6 @@ from sb3_sap.sap.checks import (
     check_hyperparameters,
     check_policy_kwargs,
     parse_ent_coef,
-    policy_settings,
 )
 from sb3_sap.sap.fast import ParticleQEvaluator, resolve_precision
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
@@ -43,6 +42,7 @@ from sb3_sap.sap.policies import (
     MlpPolicy,
     MultiInputPolicy,
     ParticleCritic,
+    policy_settings,
     soft_value,
     softmax_entropy,
 )
@@ -272,7 +272,8 @@ class SAP(OffPolicyAlgorithm):
             self._setup_model()
 
     def _check_hyperparameters(self, policy_kwargs: dict[str, Any]) -> None:
-        check_hyperparameters({name: getattr(self, name) for name in [*HYPERPARAMETER_RULES, "ent_coef"]}, policy_kwargs)
+        values = {name: getattr(self, name) for name in [*HYPERPARAMETER_RULES, "ent_coef"]}
+        check_hyperparameters(values, policy_settings(policy_kwargs))
 
     def _setup_model(self) -> None:
         check_action_space(self.action_space)
