@@ -65,11 +65,13 @@ class CheckpointOptions:
     :param freq: steps between two checkpoints
     :param progress_folder: where the run's record so far (``record.json``, ``evaluations.npz``) is written at every
         checkpoint, None for nowhere
+    :param study: the study whose tables get the run's record so far at every checkpoint (:mod:`benchmarks.study`)
     """
 
     directory: Path
     freq: int
     progress_folder: Path | None = None
+    study: Path | None = None
 
 
 def layers(venv: VecEnv) -> Iterator[Any]:
@@ -291,20 +293,24 @@ class RunCheckpoint(BaseCallback):
             start = time.perf_counter()
             write_checkpoint(self.options.directory, self.model, self.callbacks, self.extra())
             self.seconds += time.perf_counter() - start
-            if self.options.progress_folder is not None:
-                write_progress(self.options.progress_folder, self.record(), self.callbacks)
+            write_progress(self.options, self.record(), self.callbacks)
 
     def _on_step(self) -> bool:
         return True
 
 
-def write_progress(folder: Path, record: dict[str, Any], callbacks: list[BaseCallback]) -> None:
-    """Write a running run's record and its evaluations so far, each file replaced whole."""
-    folder.mkdir(parents=True, exist_ok=True)
-    for callback in eval_callbacks(callbacks):
-        if callback.evaluations_timesteps:
-            replace_bytes(folder / "evaluations.npz", npz_bytes(callback))
-    replace_bytes(folder / "record.json", (json.dumps(record, indent=2) + "\n").encode())
+def write_progress(options: CheckpointOptions, record: dict[str, Any], callbacks: list[BaseCallback]) -> None:
+    """Write a running run's record and its evaluations so far, each file replaced whole, and into its study."""
+    evaluations = [npz_bytes(callback) for callback in eval_callbacks(callbacks) if callback.evaluations_timesteps]
+    if options.progress_folder is not None:
+        options.progress_folder.mkdir(parents=True, exist_ok=True)
+        if evaluations:
+            replace_bytes(options.progress_folder / "evaluations.npz", evaluations[0])
+        replace_bytes(options.progress_folder / "record.json", (json.dumps(record, indent=2) + "\n").encode())
+    if options.study is not None:
+        from benchmarks.study import add_run
+
+        add_run(options.study, record, evaluations[0] if evaluations else None)
 
 
 def npz_bytes(callback: EvalCallback) -> bytes:

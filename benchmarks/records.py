@@ -1,9 +1,9 @@
-"""Reading the runs' records back: final returns, learning curves, particle diagnostics, normalised scores.
+"""Reading a study's runs back: final returns, learning curves, particle diagnostics, normalised scores.
 
-The records are what :mod:`benchmarks.run` writes in rl-zoo3's log layout; nothing here trains.
+The runs are a study's tables (:mod:`benchmarks.study`); nothing here trains.
 """
 
-import json
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 
 from benchmarks.protocol import BASELINES, PROTOCOL, flat_config, variant_spec
-from benchmarks.training import RECORD
+from benchmarks.study import read_evaluations, read_log, read_runs, study_folder
 from sb3_sap.sap.policies import POLICY_SETTING_DEFAULTS
 
 # Normalisation: (score - random) / (reference - random). rl-zoo3 has none for MuJoCo, so the reference is
@@ -46,15 +46,17 @@ def label(folder: str) -> str:
 @dataclass
 class Run:
     """
-    One finished run.
+    One run of a study.
 
-    :param path: its folder, ``<log-folder>/<algo>/<env>_<n>``
-    :param record: its ``record.json``
+    :param study: the study's folder
+    :param name: the run's name in it (``runs.csv``'s ``run``)
+    :param record: its row of ``runs.csv``
     :param timesteps: steps of each evaluation
     :param returns: mean return of each evaluation
     """
 
-    path: Path
+    study: Path
+    name: str
     record: dict[str, Any]
     timesteps: np.ndarray
     returns: np.ndarray
@@ -64,29 +66,26 @@ class Run:
         return float(self.returns[-1])
 
     def progress(self) -> pd.DataFrame | None:
-        """:return: SB3's csv log of the run, or None if it has none"""
-        path = self.path / "progress.csv"
-        return pd.read_csv(path) if path.exists() else None
+        """:return: SB3's csv log of the run (from the study's ``logs.tar.xz``), or None if the study keeps none"""
+        log = read_log(self.study, self.name)
+        return pd.read_csv(io.BytesIO(log)) if log is not None else None
 
 
-def load_runs(log_folder: Path, running: bool = False) -> dict[tuple[str, str], list[Run]]:
+def load_runs(study: str | Path, running: bool = False) -> dict[tuple[str, str], list[Run]]:
     """
-    :param running: also the runs still going, as far as they went (``running/<run>/``, :mod:`benchmarks.run`
-        with checkpoints)
+    :param study: the study's name or folder (:mod:`benchmarks.study`)
+    :param running: also the runs still going, as far as they went (:mod:`benchmarks.run` with checkpoints)
     :return: every finished run with evaluations, by (algorithm folder, env), sorted by seed
     """
+    folder = study_folder(study)
+    evaluations = read_evaluations(folder)
     groups: dict[tuple[str, str], list[Run]] = {}
     statuses = ("finished", "running") if running else ("finished",)
-    for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
-        record = json.loads(path.read_text())
-        evaluations = path.parent / "evaluations.npz"
-        if record.get("status") not in statuses or not evaluations.exists():
+    for name, record in read_runs(folder).items():
+        if record.get("status") not in statuses or name not in evaluations:
             continue
-        data = np.load(evaluations)
-        if len(data["timesteps"]) == 0:
-            continue
-        run = Run(path.parent, record, np.asarray(data["timesteps"]), np.asarray(data["results"]).mean(axis=1))
-        groups.setdefault((record["folder"], record["env_id"]), []).append(run)
+        timesteps, means, _ = evaluations[name]
+        groups.setdefault((record["folder"], record["env_id"]), []).append(Run(folder, name, record, timesteps, means))
     return {key: sorted(runs, key=lambda run: run.record["seed"]) for key, runs in sorted(groups.items())}
 
 

@@ -1,16 +1,18 @@
 """A grid of training runs through rl-zoo3's training code, with records in rl-zoo3's log layout.
 
-Usage: ``python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 --seeds 0 10 20 --budget 50000``
+Usage: ``python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 --seeds 0 10 20 --budget 50000 --study suite``
 
-Each run is ``<log-folder>/<algo>/<env>_<n>/`` as ``python -m rl_zoo3.train -f <log-folder>`` writes it
-(``evaluations.npz``, the monitor file), plus SB3's ``progress.csv`` and ``record.json`` (exact config,
-wall time, steps/s, versions, machine). A SAP variant is an algorithm folder of its own (``sap-fixed``), so
-``python -m rl_zoo3.plots.all_plots -f <log-folder> --algos sap sap-fixed`` plots it. Finished runs are
-skipped; a crash is reported and the grid goes on. Runs go to a local process pool, or with
-``--ray-address`` to Ray.
+Each finished run goes into its study's tables (``benchmarks/results/<study>/runs.csv`` and ``evaluations.csv``,
+:mod:`benchmarks.study`), which are what is committed. Its own folder is ``<log-folder>/<algo>/<env>_<n>/``, outside
+the checkout by default, as ``python -m rl_zoo3.train -f <log-folder>`` writes it (``evaluations.npz``, the monitor
+file), plus SB3's ``progress.csv`` and ``record.json`` (exact config, wall time, steps/s, versions, machine). A SAP
+variant is an algorithm folder of its own (``sap-fixed``), so ``python -m rl_zoo3.plots.all_plots -f <log-folder>
+--algos sap sap-fixed`` plots it. Runs the study (or, without one, the log folder) holds are skipped; a crash is
+reported and the grid goes on. Runs go to a local process pool, or with ``--ray-address`` to Ray.
 
 Long runs: ``--checkpoint-freq N`` writes a checkpoint of each run every N steps into ``--checkpoint-dir`` (outside
-the checkout by default), and the run's record so far into ``<log-folder>/running/``. The same command run again
+the checkout by default), and the run's record so far into ``<log-folder>/running/`` and its study (status
+``running``). The same command run again
 resumes every unfinished run from its last complete checkpoint, with the same evaluations as a run never stopped;
 a finished run's checkpoints are deleted unless ``--keep-checkpoints``.
 """
@@ -31,11 +33,13 @@ from typing import Any
 from tqdm.auto import tqdm
 
 from benchmarks.checkpoint import DEFAULT_DIRECTORY, SPEC, CheckpointOptions
-from benchmarks.common import RESULTS, command_line
+from benchmarks.common import command_line
 from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
+from benchmarks.study import add_run, read_runs, study_folder
 from benchmarks.training import RECORD, RunSpec, execute, file_config
 
-RECORDS = RESULTS / "records"
+# Where the runs' own folders go, by study, outside the checkout.
+LOG_FOLDERS = Path.home() / ".cache" / "sb3-sap" / "runs"
 CRASHES = "crashed"
 # Where a run that writes checkpoints keeps its record so far, under the log folder.
 RUNNING = "running"
@@ -66,9 +70,15 @@ def build_grid(args: argparse.Namespace) -> list[RunSpec]:
     return list(grid.values())
 
 
-def load_records(log_folder: Path) -> dict[tuple[str, str, int], tuple[Path, dict[str, Any]]]:
-    """:return: every finished run's folder and record, by (algorithm folder, env, seed)"""
+def load_records(log_folder: Path, study: Path | None = None) -> dict[tuple[str, str, int], tuple[Path, dict[str, Any]]]:
+    """:return: every finished run's folder (or study) and record, by (algorithm folder, env, seed): the study's
+    runs where there is one, else the log folder's"""
     records = {}
+    if study is not None:
+        for record in read_runs(study).values():
+            if record.get("status") == "finished":
+                records[(record["folder"], record["env_id"], record["seed"])] = (study, record)
+        return records
     for path in sorted(log_folder.glob(f"*/*/{RECORD}")):
         record = json.loads(path.read_text())
         if record.get("status", "finished") != "finished":
@@ -112,7 +122,7 @@ class Checkpointing:
     directory: Path = DEFAULT_DIRECTORY
     keep: bool = False
 
-    def options(self, spec: RunSpec, log_folder: Path) -> CheckpointOptions | None:
+    def options(self, spec: RunSpec, log_folder: Path, study: Path | None = None) -> CheckpointOptions | None:
         """
         :return: where ``spec`` writes its checkpoints and its record so far; None where the folder holds another
             run's checkpoints (other settings or hyperparameters), which are left alone
@@ -129,7 +139,7 @@ class Checkpointing:
             )
         directory.mkdir(parents=True, exist_ok=True)
         found.write_text(json.dumps(identity, indent=2) + "\n")
-        return CheckpointOptions(directory, self.freq, log_folder / RUNNING / run_name(spec))
+        return CheckpointOptions(directory, self.freq, log_folder / RUNNING / run_name(spec), study)
 
     def finish(self, spec: RunSpec, log_folder: Path) -> None:
         """A run is saved: its record so far goes, and its checkpoints unless they are kept."""
@@ -217,6 +227,7 @@ def run_grid(
     workers: int | None = None,
     command: str = "",
     checkpointing: Checkpointing | None = None,
+    study: Path | None = None,
 ) -> Summary:
     """
     Run the specs that have no finished record yet, and write each record as it comes.
@@ -227,12 +238,13 @@ def run_grid(
     :param workers: runs side by side (default: one per CPU)
     :param command: the command line, for the records
     :param checkpointing: write checkpoints, and resume each run from its newest (local process pool only)
+    :param study: the study each finished run goes into (:mod:`benchmarks.study`), None for none
     :return: what happened to each run
     """
     if checkpointing is not None and ray_address is not None:
         raise ValueError("checkpoints are written on this machine: --checkpoint-freq cannot be combined with --ray-address")
     summary = Summary()
-    records = load_records(log_folder)
+    records = load_records(log_folder, study)
     todo = []
     for spec in specs:
         found = records.get((spec.folder, spec.env_id, spec.seed))
@@ -256,7 +268,9 @@ def run_grid(
         return summary
     workers = workers or os.cpu_count() or 1
     if ray_address is None:
-        checkpoints = {run_name(spec): checkpointing.options(spec, log_folder) for spec in todo} if checkpointing else {}
+        checkpoints = (
+            {run_name(spec): checkpointing.options(spec, log_folder, study) for spec in todo} if checkpointing else {}
+        )
         results = local_pool(todo, command, workers, checkpoints)
     else:
         results = ray_tasks(todo, command, ray_address, workers)
@@ -265,6 +279,9 @@ def run_grid(
             name = f"{spec.folder} {spec.env_id} seed {spec.seed}"
             if result["status"] == "finished":
                 path = save(log_folder, result)
+                if study is not None:
+                    files = result["files"]
+                    add_run(study, result["record"], files.get("evaluations.npz"), files.get("progress.csv"))
                 if checkpointing is not None:
                     checkpointing.finish(spec, log_folder)
                 summary.finished.append(spec)
@@ -300,7 +317,12 @@ def parser() -> argparse.ArgumentParser:
         "--eval-freq", type=positive, default=5000, help="steps between evaluations, and one at the end (authors: 5000)"
     )
     parser.add_argument("--eval-episodes", type=int, default=10, help="episodes per evaluation (authors: 10)")
-    parser.add_argument("-f", "--log-folder", type=Path, default=RECORDS, help="rl-zoo3's log folder")
+    parser.add_argument(
+        "--study", default=None, help="the study the runs go into: a folder name under benchmarks/results, or a path"
+    )
+    parser.add_argument(
+        "-f", "--log-folder", type=Path, default=None, help=f"rl-zoo3's log folder (default: {LOG_FOLDERS}/<study>)"
+    )
     parser.add_argument("--variants", nargs="+", default=["default"], choices=list(VARIANTS), help="SAP variants")
     parser.add_argument(
         "-params", "--hyperparams", nargs="+", action=StoreDict, help="override hyperparameters of every algorithm (key:value)"
@@ -330,7 +352,9 @@ def main(argv: list[str] | None = None) -> Summary:
         checkpointing = None
         if args.checkpoint_freq is not None:
             checkpointing = Checkpointing(args.checkpoint_freq, args.checkpoint_dir, args.keep_checkpoints)
-        summary = run_grid(specs, args.log_folder, args.ray_address, args.workers, command_line(), checkpointing)
+        study = study_folder(args.study) if args.study else None
+        log_folder = args.log_folder or LOG_FOLDERS / (study.name if study else "runs")
+        summary = run_grid(specs, log_folder, args.ray_address, args.workers, command_line(), checkpointing, study)
     finally:
         signal.signal(signal.SIGTERM, previous)
     print(
