@@ -1,6 +1,6 @@
 """Re-measure the timings of ``benchmarks/results`` into measurement records; ``python -m benchmarks all`` renders them.
 
-Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,cost-rates,export,startup} [options]``.
+Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,export} [options]``.
 Measure on an otherwise idle machine: a second busy core changes a rate by up to 4x.
 
 - ``fast-paths``: what each fast path of ``sb3_sap.sap.fast`` buys: the defaults with it, and with its reference.
@@ -8,9 +8,9 @@ Measure on an otherwise idle machine: a second busy core changes a rate by up to
   and predict() latency, on HalfCheetah-v4.
 - ``profile``: where one step goes, phase by phase, at the defaults and with the paper's configuration.
 - ``acting``: one observation's predict() latency by N, in numpy and through torch's batched path.
-- ``cost-rates``: steps/s of every kind of run of the paper's protocol, which ``cost.md`` prices.
 - ``export``: size and one-observation latency of SAP's exported policy next to SAC's exported actor.
-- ``startup``: what the rl-zoo3 start-up hook costs a Python process that never uses rl-zoo3.
+
+Each writes its record as ``<study>/<section>.json`` (the study ``speed``, ``package`` for ``export``).
 
 Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
 entry), lives in one process with one torch thread (``--threads`` sets another count), and is first run past
@@ -21,12 +21,7 @@ they are runs of :mod:`benchmarks.run`.
 
 import argparse
 import contextlib
-import py_compile
-import shutil
 import statistics
-import subprocess
-import sys
-import sysconfig
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -41,14 +36,14 @@ from torch import nn
 
 from benchmarks.common import RESULTS, command_line, machine_description, write_measurement
 from benchmarks.protocol import CHEETAH
-from benchmarks.tables import run_kinds
 from benchmarks.training import RunSpec, zoo_manager
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 from sb3_sap.sap import policies
 from sb3_sap.sap.fast import resolve_precision
 from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
 
-MEASUREMENTS = RESULTS / "measurements"
+# The study each measure writes into, under benchmarks/results.
+STUDIES = {"export": "package"}
 ROOT = Path(__file__).resolve().parents[1]
 OFF_POLICY_SLICE = 50  # steps of one timed slice off-policy; on-policy, one rollout and its update
 
@@ -187,7 +182,7 @@ def speed(args: argparse.Namespace, folder: Path) -> None:
     columns = ["model", "steps/s (median)", "min", "max", "/ SAC", "/ SAC, per round", "predict 1 obs (ms)"]
     columns.append("predict 256 obs (ms)")
     setting += " '/ SAC' divides the medians; '/ SAC, per round' is the median of each round's ratio to that round's SAC."
-    write_measurement(args.out / f"throughput.{args.name}.json", provenance(setting), columns, rows, [])
+    write_measurement(args.out / f"{args.name}.json", provenance(setting), columns, rows, [])
 
 
 def column_label(model: SAP) -> str:
@@ -257,7 +252,7 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
         "time;\nacting includes the refinement (``refine_steps``) where the configuration refines."
     )
     rows = [[name, *(column[name] for column in columns)] for name in columns[0]]
-    write_measurement(args.out / "throughput.profile.json", provenance(setting), ["phase (ms)", *headers], rows, [])
+    write_measurement(args.out / "profile.json", provenance(setting), ["phase (ms)", *headers], rows, [])
 
 
 def acting(args: argparse.Namespace, folder: Path) -> None:
@@ -280,19 +275,7 @@ def acting(args: argparse.Namespace, folder: Path) -> None:
     )
     columns = ["N", "numpy: stochastic (ms)", "numpy: deterministic (ms)", "torch: stochastic (ms)"]
     columns += ["torch: deterministic (ms)", "faster (stochastic)"]
-    write_measurement(args.out / "throughput.acting.json", provenance(setting), columns, rows, [])
-
-
-def cost_rates(args: argparse.Namespace, folder: Path) -> None:
-    kinds = {name: kind for name, kind in run_kinds().items() if not args.only or name in args.only}
-    _, rates, setting = timed(args, folder, {name: (algo, overrides) for name, (algo, overrides, _) in kinds.items()})
-    reference = statistics.median(rates["sac"]) if "sac" in rates else None
-    rows = []
-    for name, (_, overrides, _) in kinds.items():
-        shown_overrides = ", ".join(f"{key}={value}" for key, value in overrides.items()) or "-"
-        rows.append([name, shown_overrides, *rate_cells(rates[name], reference)])
-    columns = ["run", "overrides of its file", "steps/s (median)", "min", "max", "/ SAC"]
-    write_measurement(args.out / "cost.cost-rates.json", provenance(setting), columns, rows, [])
+    write_measurement(args.out / "acting.json", provenance(setting), columns, rows, [])
 
 
 class SACDeterministicActor(nn.Module):
@@ -365,49 +348,7 @@ def export(args: argparse.Namespace, folder: Path) -> None:
         "ascent on Q), so it is larger than SAC's actor; the parameter count of SAP includes the particle means and stds.",
     ]
     setting = "One observation, 1 thread; median of 2,000 calls after 100 warm-up calls."
-    write_measurement(args.out / "export.export.json", provenance(setting), columns, rows, after)
-
-
-def make_venv(folder: Path, with_hook: bool) -> Path:
-    """:return: the interpreter of a bare virtual environment, with or without sb3-sap's two start-up files"""
-    subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
-    python = folder / "bin" / "python"
-    query = "import sysconfig; print(sysconfig.get_paths()['purelib'])"
-    purelib = Path(subprocess.run([str(python), "-c", query], check=True, capture_output=True, text=True).stdout.strip())
-    if with_hook:
-        for name in ("sb3_sap_zoo.pth", "sb3_sap_zoo_hook.py"):
-            shutil.copy(ROOT / name, purelib / name)
-        py_compile.compile(str(purelib / "sb3_sap_zoo_hook.py"), doraise=True)  # as pip does on install
-    return python
-
-
-def startup(args: argparse.Namespace, folder: Path) -> None:
-    """``python -c pass`` in two bare virtual environments, one with the hook, timed in alternation."""
-    pythons = {"without sb3-sap": make_venv(folder / "bare", False), "with sb3-sap's hook": make_venv(folder / "hook", True)}
-    times: dict[str, list[float]] = {name: [] for name in pythons}
-    for _ in range(args.runs + 1):  # the first round warms the file cache
-        for name, python in pythons.items():
-            start = time.perf_counter()
-            subprocess.run([str(python), "-c", "pass"], check=True)
-            times[name].append(time.perf_counter() - start)
-    hooked = str(pythons["with sb3-sap's hook"])
-    query = "import sys; print(sorted(m for m in ('torch', 'rl_zoo3', 'sb3_sap') if m in sys.modules))"
-    modules = subprocess.run([hooked, "-c", query], check=True, capture_output=True, text=True).stdout.strip()
-    importtime = subprocess.run([hooked, "-X", "importtime", "-c", "pass"], capture_output=True, text=True).stderr
-    hook_line = next(line for line in importtime.splitlines() if "sb3_sap_zoo_hook" in line)
-    medians = {name: statistics.median(found[1:]) * 1e3 for name, found in times.items()}
-    rows = [[name, f"{ms:.1f}"] for name, ms in medians.items()]
-    without, with_hook = medians.values()
-    rows.append(["difference", f"{with_hook - without:+.1f}"])
-    after = [
-        "",
-        f"Heavy modules imported at start-up with the hook: {modules} (torch, rl_zoo3 and sb3_sap stay unimported).  ",
-        f"`-X importtime` of the hook (self us, cumulative us, module): `{hook_line.split(':', 1)[1].strip()}`",
-    ]
-    setting = f"Platform {sysconfig.get_platform()}; median of {args.runs} alternating runs of `python -c pass`."
-    write_measurement(
-        args.out / "startup.startup.json", provenance(setting), ["site-packages", "median start-up (ms)"], rows, after
-    )
+    write_measurement(args.out / "export.json", provenance(setting), columns, rows, after)
 
 
 def fast_path_variants() -> dict[str, Callable[[], contextlib.AbstractContextManager]]:
@@ -475,7 +416,7 @@ def fast_paths(args: argparse.Namespace, folder: Path) -> None:
     )
     columns = ["variant", "steps/s (median)", "steps/s / defaults", "predict 1 obs (ms)", "latency / defaults"]
     after = ["A fast path stays where turning it off costs at least 10% of steps/s or of one-state latency."]
-    write_measurement(args.out / "fast_paths.fast-paths.json", provenance(setting), columns, rows, after)
+    write_measurement(args.out / "fast-paths.json", provenance(setting), columns, rows, after)
 
 
 MEASURES = {
@@ -483,9 +424,7 @@ MEASURES = {
     "speed": speed,
     "profile": profile,
     "acting": acting,
-    "cost-rates": cost_rates,
     "export": export,
-    "startup": startup,
 }
 
 
@@ -499,12 +438,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--only",
         nargs="+",
-        help="cost-rates: only these kinds of run (folder names, e.g. sac sap-n16); speed: only the rows whose names "
-        "start with one of these (SAC's is always timed)",
+        help="speed: only the rows whose names start with one of these (SAC's is always timed)",
     )
-    parser.add_argument("--name", default="speed", help="speed: the record's section, throughput.<name>.json")
-    parser.add_argument("--runs", type=int, default=60, help="startup: alternating runs")
-    parser.add_argument("--out", type=Path, default=MEASUREMENTS, help="the folder of the measurement records")
+    parser.add_argument("--name", default="speed", help="speed: the record's section, speed/<name>.json")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="the folder of the measurement record (default: its study's folder)"
+    )
     parser.add_argument(
         "--threads",
         type=int,
@@ -513,6 +452,7 @@ def main(argv: list[str] | None = None) -> None:
         "slower); on an idle machine, its core count is what a user's single process gets",
     )
     args = parser.parse_args(argv)
+    args.out = args.out or RESULTS / STUDIES.get(args.measure, "speed")
     if args.threads < 1:
         parser.error(f"--threads must be at least 1, got {args.threads}")
     threads = th.get_num_threads()

@@ -2,8 +2,8 @@
 
 Usage: ``python -m benchmarks all`` (or ``python -m benchmarks.report``) rewrites every table's section and the
 figures; ``python -m benchmarks all --check`` rewrites them into a copy and fails where a committed file differs.
-``python -m benchmarks.report -f <log-folder> --out <folder>`` writes the report alone (``benchmark.md`` and its
-figures) from another folder of records. Nothing is trained: what the records lack, the report lists.
+``python -m benchmarks.report --study <study> --out <folder>`` writes the report alone (``README.md`` and its
+figures) from another study's tables. Nothing is trained: what the study lacks, the report lists.
 """
 
 import argparse
@@ -20,8 +20,7 @@ from benchmarks.figures import Groups, aggregate, figures
 from benchmarks.protocol import BASELINES, BUDGET_RULE, PROTOCOL
 from benchmarks.records import budget_rule, describe, label, load_runs, missing
 from benchmarks.specs import TABLES, Table
-
-RECORDS = RESULTS / "records"
+from benchmarks.study import study_folder
 
 
 def table(groups: Groups, folders: list[str], envs: list[str]) -> list[str]:
@@ -50,10 +49,10 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
     """
     The report: the main table, the SAP variants, rliable's aggregate, the paper's figures and what is missing.
 
-    :param records: the runs' records (rl-zoo3's ``-f`` folder), relative to ``benchmarks/results`` or absolute
-    :param out: the folder of ``figures/``
+    :param records: the study, relative to ``benchmarks/results`` or absolute
+    :param out: the folder of the report, where its ``figures/`` go
     :param reps: bootstrap samples of rliable's intervals
-    :return: the lines of ``benchmark.md``
+    :return: the lines of the report
     """
     log_folder = RESULTS / records
     groups = load_runs(log_folder)
@@ -63,24 +62,24 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
     lines = [
         "# Benchmark: SAP against SB3's and sb3-contrib's algorithms, with rl-zoo3's settings",
         "",
-        f"Made by `{REGENERATE}` from the records in `{shown(log_folder)}`.",
+        f"Made by `{REGENERATE}` from the tables of `{shown(log_folder)}` (`runs.csv`, `evaluations.csv`).",
         "",
         "Final return: the mean over evaluation episodes of each run's last evaluation (rl-zoo3's EvalCallback, "
         "deterministic actions), then mean ± std over seeds. steps/s: training steps per second of wall time, "
         "evaluations excluded, one torch thread per run. Parameters: trained parameters, target networks not counted "
-        f"(see params.md). {BUDGET_RULE}; the last column says what that changed.",
+        f"(`benchmarks/results/package`). {BUDGET_RULE}; the last column says what that changed.",
         "",
     ]
     if not all_runs:
-        empty = [f"Missing: no finished runs in `{shown(log_folder)}`. Run `python -m benchmarks.run` first."]
+        empty = [f"Missing: no finished runs in `{shown(log_folder)}`. Run `python -m benchmarks.run --study` first."]
         lines += ["## Main table", "", *marked("main-table", empty), "", "## Aggregate (rliable)", ""]
         lines += [*marked("aggregate", empty), ""]
     else:
         # Each record's steps/s is its own run's, made two side by side on a shared VM whose speed changes by up to
-        # 4x between phases: it does not compare algorithms, the one-process measurement of throughput.md does.
+        # 4x between phases: it does not compare algorithms, the one-process measurement of the speed study does.
         caveat = (
             "steps/s: each run's own, two runs side by side, at whatever speed this shared VM had then (it changes by "
-            "up to 4x): not a comparison of speeds, which `benchmarks/results/throughput.md` makes in one process."
+            "up to 4x): not a comparison of speeds, which `benchmarks/results/speed` makes in one process."
         )
         main = [describe(all_runs), "", *table(groups, ["sap", *BASELINES, "random"], envs), "", caveat]
         lines += ["## Main table", "", *marked("main-table", main), ""]
@@ -96,7 +95,8 @@ def write_table(spec: Table, out: Path, reps: int) -> None:
     """Write one spec's section (or, for the report, its whole file) under ``out``."""
     path = out / spec.file
     if spec.kind == "benchmark":
-        path.write_text("\n".join(benchmark(spec.options["records"], out, reps)) + "\n")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(benchmark(spec.options["records"], path.parent, reps)) + "\n")
         return
     # A kind is the function of benchmarks.tables of that name; one that draws a figure is told where.
     kind = getattr(tables, spec.kind)
@@ -124,8 +124,8 @@ def differences(reps: int = 10_000) -> list[str]:
     with tempfile.TemporaryDirectory() as tmp:
         copy = Path(tmp) / "results"
         shutil.copytree(RESULTS, copy, ignore=shutil.ignore_patterns("*.png"))
-        written = [*regenerate(copy, reps), *sorted((copy / "figures").glob("*.png"))]
-        committed = [*(RESULTS / path.relative_to(copy) for path in written), *(RESULTS / "figures").glob("*.png")]
+        written = [*regenerate(copy, reps), *sorted(copy.rglob("*.png"))]
+        committed = [*(RESULTS / path.relative_to(copy) for path in written), *RESULTS.rglob("*.png")]
         pairs = {path: copy / path.relative_to(RESULTS) for path in committed}
         return sorted(
             shown(path)
@@ -141,14 +141,14 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="change nothing; fail where a committed file differs")
-    parser.add_argument("-f", "--log-folder", type=Path, default=None, help="write the report alone, from these records")
-    parser.add_argument("--out", type=Path, default=RESULTS, help="with -f: the folder of benchmark.md and figures/")
+    parser.add_argument("--study", type=Path, default=None, help="write the report alone, from this study's tables")
+    parser.add_argument("--out", type=Path, default=RESULTS, help="with --study: the folder of README.md and figures/")
     parser.add_argument("--reps", type=int, default=10_000, help="bootstrap samples of the intervals")
     args = parser.parse_args(argv)
-    if args.log_folder is not None:
-        path = args.out / "benchmark.md"
+    if args.study is not None:
+        path = args.out / "README.md"
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text("\n".join(benchmark(args.log_folder.resolve(), args.out, args.reps)) + "\n")
+        path.write_text("\n".join(benchmark(study_folder(args.study), args.out, args.reps)) + "\n")
         print(f"wrote {path}")
         return 0
     if args.check:

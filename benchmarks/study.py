@@ -99,7 +99,7 @@ def write_tables(folder: Path, runs: dict[str, dict[str, Any]], evaluations: dic
     writer.writerow(EVALUATION_COLUMNS)
     for name in sorted(evaluations):
         for steps, mean, std in zip(*evaluations[name], strict=True):
-            writer.writerow([name, int(steps), f"{float(mean):.6g}", f"{float(std):.6g}"])
+            writer.writerow([name, int(steps), repr(float(mean)), repr(float(std))])
     replace_text(folder / EVALUATIONS, text.getvalue())
 
 
