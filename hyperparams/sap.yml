@@ -68,7 +68,7 @@ Walker2d-v4:
   <<: *short_budget
 
 # Ant-v4: the default entry with SAC's discount, chosen on seed 0 and checked on
-# seeds 10 and 20 and the held-out 30 and 40 (benchmarks/results/suite.md, "Ant-v4 with gamma 0.99").
+# seeds 10 and 20 and the held-out 30 and 40 (the changelog's studies, "Ant-v4 with gamma 0.99").
 Ant-v4:
   <<: *short_budget
   gamma: 0.99                       # tuned on Ant-v4: 0.9995's horizon outgrows 50k steps of a 1,000-step task

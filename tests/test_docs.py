@@ -51,7 +51,7 @@ def test_the_docs_include_files_and_markers_that_exist():
 
 def test_every_results_file_is_in_the_docs():
     included = {target for _, _, target, _ in includes()}
-    missing = [path.name for path in sorted(RESULTS.glob("*.md")) if path.resolve() not in included]
+    missing = [str(path.relative_to(RESULTS)) for path in sorted(RESULTS.glob("*/*.md")) if path.resolve() not in included]
     assert not missing, f"results files that no docs page includes: {missing}"
 
 
@@ -92,11 +92,11 @@ def test_the_readme_states_only_measured_returns():
     """Every decimal figure of the README's Results paragraph is in the results files it summarises."""
     text = README.read_text()
     results = text.split("## Results", 1)[1].split("\n## ", 1)[0]
-    reports = "".join((RESULTS / name).read_text() for name in ("benchmark.md", "suite.md", "throughput.md"))
+    reports = "".join(path.read_text() for path in sorted(RESULTS.glob("*/README.md")))
     figures = re.findall(r"-?\d+\.\d+", results)
     assert figures, "the README's Results section states no figure"
     missing = [figure for figure in figures if figure not in reports]
-    assert not missing, f"README figures that the benchmark, suite and throughput reports do not hold: {missing}"
+    assert not missing, f"README figures that no study's README holds: {missing}"
 
 
 def test_the_sap_page_lists_every_logged_key():
