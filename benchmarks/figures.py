@@ -1,4 +1,4 @@
-"""The figures of benchmark.md from the runs' records: learning curves, particle diversity, rliable's aggregate.
+"""The figures of the paper study's report from its runs: learning curves, particle diversity, rliable's aggregate.
 
 Each function draws what the records hold and says what they lack; :mod:`benchmarks.report` puts the sections
 together. Nothing here trains.

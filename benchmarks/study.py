@@ -5,7 +5,7 @@
   then the rest of its record (steps/s, parameters, the command, the evaluation settings, ...).
 - ``evaluations.csv``: one row an evaluation: ``run``, ``timesteps``, ``mean_return``, ``std_return`` (over the
   evaluation's deterministic episodes).
-- ``logs.tar.xz``, where a figure of the study reads SB3's training log: ``<run>/progress.csv`` of each run.
+- ``logs.tar.xz``: SB3's training log of each finished run, ``<run>/progress.csv``, which the particle figures read.
 
 :mod:`benchmarks.run` ``--study`` writes a run's rows as it finishes, and those of a run that checkpoints at each
 checkpoint (status ``running``); ``python -m benchmarks.study <log-folder> <study>`` adds the runs of an rl-zoo3 log
@@ -118,7 +118,7 @@ def add_run(
     :param study: the study's name or folder
     :param record: the run's record (:mod:`benchmarks.training`)
     :param evaluations_npz: the run's ``evaluations.npz`` (SB3's EvalCallback), or None for none yet
-    :param progress_csv: its SB3 log, kept in the study's log archive where the study has one
+    :param progress_csv: its SB3 log, kept in the study's log archive
     :return: the run's name in the study
     """
     folder = study_folder(study)
@@ -133,7 +133,7 @@ def add_run(
             results = np.asarray(data["results"], dtype=float).reshape(len(data["timesteps"]), -1)
             evaluations[name] = (np.asarray(data["timesteps"]), results.mean(axis=1), results.std(axis=1))
         write_tables(folder, runs, evaluations)
-        if progress_csv is not None and (folder / LOGS).exists():
+        if progress_csv is not None:
             add_logs(folder, {name: progress_csv})
     return name
 
@@ -171,7 +171,7 @@ def add_logs(folder: Path, logs: dict[str, bytes]) -> None:
     temporary.replace(path)
 
 
-def add_log_folder(log_folder: Path, study: str | Path, logs: bool = False) -> list[str]:
+def add_log_folder(log_folder: Path, study: str | Path, logs: bool = True) -> list[str]:
     """
     Add every run of an rl-zoo3 log folder that :mod:`benchmarks.run` wrote (finished, and running ones' records so
     far) to a study.
@@ -199,9 +199,9 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="Add the runs of an rl-zoo3 log folder to a study's tables.")
     parser.add_argument("log_folder", type=Path, help="the folder that `python -m benchmarks.run -f` wrote")
     parser.add_argument("study", help="the study: a folder name under benchmarks/results, or a path")
-    parser.add_argument("--logs", action="store_true", help="keep the runs' progress.csv in the study's logs.tar.xz")
+    parser.add_argument("--no-logs", action="store_true", help="leave the runs' progress.csv out of the study's logs.tar.xz")
     args = parser.parse_args(argv)
-    names = add_log_folder(args.log_folder, args.study, args.logs)
+    names = add_log_folder(args.log_folder, args.study, not args.no_logs)
     print(f"{len(names)} runs in {study_folder(args.study) / RUNS}")
 
 

@@ -47,7 +47,7 @@ def records_of(runs: list[Run]) -> str:
 
 def measured(record: str) -> list[str]:
     """
-    :param record: a measurement record (``measurements/*.json``): a table as the measurement printed it
+    :param record: a measurement record (``<study>/<section>.json``): a table as the measurement printed it
     :return: its lines, the table between what the measurement said before and after it
     """
     data = json.loads((RESULTS / record).read_text())

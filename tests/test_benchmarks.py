@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from filelock import FileLock
 
-from benchmarks import figures, measure, protocol, report, run, specs, tables
+from benchmarks import figures, measure, protocol, report, run, specs, study, tables
 from benchmarks.records import Run, describe
 from benchmarks.training import RunSpec
 
@@ -45,10 +45,15 @@ def tiny_grid(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     with FileLock(str(root / "tiny_grid.lock")):
         if not outcome.exists():
             specs = [*run.build_grid(run.parser().parse_args(TINY)), BAD]
-            summary = run.run_grid(specs, folder, workers=2, command="pytest")
+            summary = run.run_grid(specs, folder, workers=2, command="pytest", study=study_of(folder))
             finished = [(spec.folder, spec.seed) for spec in summary.finished]
             outcome.write_text(json.dumps({"finished": finished, "crashed": summary.crashed}))
     return folder, json.loads(outcome.read_text())
+
+
+def study_of(folder: Path) -> Path:
+    """:return: the study that the tiny grid's runs go into, beside its log folder"""
+    return folder.with_name("tiny_study")
 
 
 def final_returns(folder: Path) -> dict[tuple[str, int], float]:
@@ -84,6 +89,49 @@ def test_tiny_grid_through_the_local_pool(tiny_grid):
     assert "train/particle_mean_distance" in header and "train/particle_close_pairs" in header
 
 
+def test_the_study_holds_every_run_of_the_grid(tiny_grid):
+    folder, _ = tiny_grid
+    runs, evaluations = study.read_runs(study_of(folder)), study.read_evaluations(study_of(folder))
+    assert sorted(runs) == [f"{algo}_{ENV}_seed{seed}" for algo in ("random", "sac", "sap") for seed in (0, 1)]
+    for path in folder.glob("*/*/record.json"):
+        record = json.loads(path.read_text())
+        name = study.run_id(record)
+        # The row is the record: every value read back as it was written (the floats exactly).
+        assert runs[name] == {"run": name, **record}
+        data = np.load(path.parent / "evaluations.npz")
+        steps, means, stds = evaluations[name]
+        assert steps.tolist() == data["timesteps"].tolist()
+        np.testing.assert_array_equal(means, data["results"].mean(axis=1))
+        np.testing.assert_array_equal(stds, data["results"].std(axis=1))
+        log = study.read_log(study_of(folder), name)
+        assert log == (path.parent / "progress.csv").read_bytes() if record["algo"] != "random" else True
+    with open(study_of(folder) / study.RUNS) as handle:
+        assert handle.readline().strip().split(",")[: len(study.RUN_COLUMNS)] == study.RUN_COLUMNS
+
+
+def test_a_run_of_a_study_is_replaced_not_repeated(tmp_path):
+    record = {"folder": "sap", "env_id": ENV, "seed": 3, "algo": "sap", "status": "running", "timesteps": 100}
+    buffer = io.BytesIO()
+    np.savez(buffer, timesteps=np.array([100]), results=np.array([[1.0, 3.0]]))
+    study.add_run(tmp_path, record, buffer.getvalue())
+    buffer = io.BytesIO()
+    np.savez(buffer, timesteps=np.array([100, 200]), results=np.array([[1.0, 3.0], [2.0, 2.0]]))
+    study.add_run(tmp_path, {**record, "status": "finished", "config": {"n_particles": 8}}, buffer.getvalue(), b"a,b\n")
+    (name,) = study.read_runs(tmp_path)
+    assert study.read_runs(tmp_path)[name]["status"] == "finished"
+    assert study.read_runs(tmp_path)[name]["config"] == {"n_particles": 8}
+    steps, means, stds = study.read_evaluations(tmp_path)[name]
+    assert steps.tolist() == [100, 200] and means.tolist() == [2.0, 2.0] and stds.tolist() == [1.0, 0.0]
+    assert study.read_log(tmp_path, name) == b"a,b\n"
+
+
+def test_a_log_folder_joins_a_study(tiny_grid, tmp_path):
+    folder, _ = tiny_grid
+    study.main([str(folder), str(tmp_path / "joined")])
+    assert study.read_runs(tmp_path / "joined") == study.read_runs(study_of(folder))
+    assert study.read_evaluations(tmp_path / "joined").keys() == study.read_evaluations(study_of(folder)).keys()
+
+
 def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch, tmp_path):
     folder, _ = tiny_grid
     before = sorted(folder.rglob("*"))
@@ -107,6 +155,9 @@ def test_second_invocation_skips_finished_runs(tiny_grid, monkeypatch, tmp_path)
     path.write_text(json.dumps(record))
     summary = run.main([*TINY, "-f", str(copy)])
     assert [spec.seed for spec in summary.conflicts] == [record["seed"]] and len(summary.skipped) == 5
+    # With a study, its tables say what is done, whatever the log folder holds (one lost with its machine).
+    summary = run.main([*TINY, "--study", str(study_of(folder)), "-f", str(tmp_path / "lost")])
+    assert len(summary.skipped) == 6 and not summary.finished
 
 
 def test_a_crash_is_reported_and_the_grid_goes_on(tiny_grid):
@@ -197,8 +248,8 @@ def test_rl_zoo3_plots_read_the_records(tiny_grid, tmp_path):
 
 def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
     folder, _ = tiny_grid
-    assert report.main(["-f", str(folder), "--out", str(tmp_path), "--reps", "200"]) == 0
-    text = (tmp_path / "benchmark.md").read_text()
+    assert report.main(["--study", str(study_of(folder)), "--out", str(tmp_path), "--reps", "200"]) == 0
+    text = (tmp_path / "README.md").read_text()
     finals = final_returns(folder)
     sap = [finals[("sap", seed)] for seed in (0, 1)]
     assert f"| {ENV} | SAP | {np.mean(sap):.1f} ± {np.std(sap):.1f} | 2 |" in text
@@ -213,8 +264,8 @@ def test_report_from_the_tiny_grid(tiny_grid, tmp_path):
 
 
 def test_report_without_records(tmp_path):
-    assert report.main(["-f", str(tmp_path / "none"), "--out", str(tmp_path)]) == 0
-    text = (tmp_path / "benchmark.md").read_text()
+    assert report.main(["--study", str(tmp_path / "none"), "--out", str(tmp_path)]) == 0
+    text = (tmp_path / "README.md").read_text()
     assert "Missing: no finished runs" in text and "Missing from the short protocol" in text
 
 
@@ -223,7 +274,7 @@ def a_run(seed: int, eval_freq: int = 1000, n_evaluations: int = 1) -> Run:
     record = {"n_timesteps": eval_freq * n_evaluations, "seed": seed, "eval_freq": eval_freq, "eval_episodes": 10}
     record |= {"machine": "m", "command": "c", "config": {}}
     timesteps = eval_freq * np.arange(1, n_evaluations + 1)
-    return Run(Path(f"run-{seed}"), record, timesteps, np.arange(n_evaluations, dtype=float))
+    return Run(Path("study"), f"run-{seed}", record, timesteps, np.arange(n_evaluations, dtype=float))
 
 
 def test_a_caption_names_every_evaluation_setting():
@@ -309,31 +360,6 @@ def test_params_table_counts_the_models():
     assert counts["SAC"]["total"] == tables.PAPER_PARAMETERS["SAC"][3] - tables.PAPER_PARAMETERS["SAC"][2]  # less its V
 
 
-def test_cost_estimate_follows_the_measured_speeds():
-    record = "measurements/cost.cost-rates.json"
-    lines = tables.cost(record)
-    # 1M steps at SAC's measured rate, both tasks, five seeds, one core a run.
-    rates = tables.measured_rates(record)
-    sac_row = next(line for line in lines if line.startswith("| sac "))
-    assert sac_row.endswith(f"| {1e6 / rates['sac'] / 3600 * 2 * 5:,.0f} |")
-    # Every kind of run the protocol makes has a measured rate.
-    assert set(rates) == set(tables.run_kinds())
-
-
-@pytest.mark.slow
-def test_cost_measures_off_policy_on_policy_and_variant_runs(tmp_path):
-    only = ["sac", "ppo", "sap-n16"]
-    tiny = ["--rounds", "1", "--seconds", "0.01", "--learning-starts", "100"]
-    measure.main(["cost-rates", "--only", *only, *tiny, "--out", str(tmp_path)])
-    record = str(tmp_path / "cost.cost-rates.json")
-    rates = tables.measured_rates(record)
-    assert list(rates) == only and all(rate > 0 for rate in rates.values())
-    assert "| sap-n16 | n_particles=16 |" in "\n".join(tables.measured(record))
-    text = "\n".join(tables.cost(record))
-    assert "| ppo (both tasks) |" in text and "| sap-n16 (HalfCheetah-v4) |" in text
-    assert "left out of the total: sap, ddpg, td3" in text
-
-
 @pytest.mark.slow
 def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
     import torch as th
@@ -342,7 +368,7 @@ def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
     threads = th.get_num_threads()
     measure.main(["speed", "--only", "SAP defaults, float32", "--name", "speed-test", *tiny, "--out", str(tmp_path)])
     assert th.get_num_threads() == threads
-    text = "\n".join(tables.measured(str(tmp_path / "throughput.speed-test.json")))
+    text = "\n".join(tables.measured(str(tmp_path / "speed-test.json")))
     rows = [line.split(" | ")[0].lstrip("| ") for line in text.splitlines() if line.startswith("| ") and "---" not in line]
     assert rows[1:] == ["SAC", "SAP defaults, float32"]
     assert "| 1.00x | 1.00x |" in next(line for line in text.splitlines() if line.startswith("| SAC |"))
@@ -378,80 +404,21 @@ def test_the_budget_rule_caps_sap_s_exploration_warm_up_too(tmp_path):
     assert manager.budget_rule["warmup_steps"] == [5000, 100] and "learning_starts" not in manager.budget_rule
 
 
-def test_diagnosis_table_reads_the_committed_records():
-    from benchmarks.common import RESULTS
-
-    lines = tables.diagnosis("diagnosis")
-    paper = next(line for line in lines if line.startswith("| paper |"))
-    # The paper's entry at 30k steps: its final return and its evaluations, from the record.
-    record = json.loads((RESULTS / "diagnosis/paper/sap/HalfCheetah-v4_1/record.json").read_text())
-    assert f"| {record['final_return']:.0f} |" in paper and "(the authors' settings)" in paper
-
-
-def test_tuning_table_from_a_journal(tmp_path):
-    import optuna
-
-    from sb3_sap.zoo import sample_sap_params
-
-    journal = tmp_path / "study.log"
-    storage = optuna.storages.JournalStorage(optuna.storages.journal.JournalFileBackend(str(journal)))
-    study = optuna.create_study(study_name="s", storage=storage, direction="maximize")
-    for value in (3.0, 7.0):
-        trial = study.ask()
-        sample_sap_params(trial, n_actions=6, n_envs=1, additional_args={})
-        trial.report(value - 1, 1)
-        study.tell(trial, value)
-    study.ask()  # one still running
-    lines = tables.tuning(str(journal), "s")
-    assert "Trials: 1 running, 2 complete" in lines
-    rows = [line for line in lines if line.startswith("| ") and not line.startswith("| trial")]
-    # Best first, with its intermediate evaluation and SAP's own keyword arguments.
-    assert rows[0].startswith("| 1 | 7 | 6 |") and "n_particles" in rows[0] and "batch_size" in rows[0]
-
-
-def test_against_sac_table_from_the_tiny_grid(tiny_grid, tmp_path):
-    folder, _ = tiny_grid
-
-    def rows(lines: list[str]) -> list[str]:
-        return [line for line in lines if line.startswith("| ")]
-
-    # SAP's records apart from SAC's (a candidate's folder) give the same rows.
-    shutil.copytree(folder / "sap", tmp_path / "sap")
-    apart = tables.against_sac(str(tmp_path), 200, [ENV], sac_records=str(folder))
-    assert rows(apart) == rows(tables.against_sac(str(folder), 200, [ENV]))
-    returns = final_returns(folder)
-    (row,) = [line for line in rows(apart) if line.startswith(f"| {ENV} |")]
-    sac, sap = (np.mean([returns[(algo, seed)] for seed in (0, 1)]) for algo in ("sac", "sap"))
-    assert f"| {sac:.0f} | {sap:.0f} | {sap - sac:+.0f} |" in row
-    assert row.startswith(f"| {ENV} | its own entry |")
-    assert tables.entry_kind("HalfCheetah-v4") == "tuned on this task"
-    assert tables.entry_kind("Hopper-v4") == tables.entry_kind("Reacher-v4") == "default entry, not tuned on this task"
-    # A budget no run was made with is reported missing, not compared.
-    assert tables.against_sac(str(folder), 300, [ENV])[-1] == f"Missing at 300 steps: {ENV}: SAC, SAP."
-
-
 def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path):
     folder, _ = tiny_grid
     returns = final_returns(folder)
     sac, sap, random = (np.mean([returns[(algo, seed)] for seed in (0, 1)]) for algo in ("sac", "sap", "random"))
-    lines = tables.suite(str(folder), {ENV: 200, "Hopper-v4": 50_000}, sac_records=str(folder), reps=100)
+    lines = tables.suite(str(study_of(folder)), {ENV: 200, "Hopper-v4": 50_000}, reps=100)
     (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
     assert f"| {sac:.1f} | {random:.1f} | {(sap - random) / (sac - random):.2f} |" in row
     # With two runs on one task, the IQM is their mean.
     iqm = f"IQM of the normalised scores: {(sap - random) / (sac - random):.2f} ["
     assert any(line.startswith(iqm) and "(2 runs x 1 tasks" in line for line in lines)
     assert lines[-1] == "Missing: Hopper-v4 (SAC, SAP, random)."
-    # A candidate's folder without SAP runs takes none of the other folder's: it has nothing to compare.
-    shutil.copytree(folder / "sac", tmp_path / "sac")
-    assert tables.suite(str(tmp_path), {ENV: 200}, sac_records=str(folder))[-1] == f"Missing: {ENV} (SAP)."
-    # A task with an entry of its own takes its SAP runs from that entry's folders only, not from ``records``.
-    (seed_0,) = [run for run in (folder / "sap").iterdir() if json.loads((run / "record.json").read_text())["seed"] == 0]
-    shutil.copytree(seed_0, tmp_path / "entry" / "sap" / seed_0.name)
-    lines = tables.suite(
-        str(folder), {ENV: 200}, sac_records=str(folder), reps=100, entry_runs={ENV: [str(tmp_path / "entry")]}
-    )
-    (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
-    assert f"| 0: {returns[('sap', 0)]:.1f} | {returns[('sac', 0)]:.1f} |" in row
+    # A study without SAP runs has nothing to compare.
+    runs = {name: record for name, record in study.read_runs(study_of(folder)).items() if record["algo"] != "sap"}
+    study.write_tables(tmp_path / "no-sap", runs, study.read_evaluations(study_of(folder)))
+    assert tables.suite(str(tmp_path / "no-sap"), {ENV: 200})[-1] == f"Missing: {ENV} (SAP)."
 
 
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
@@ -491,7 +458,7 @@ def test_the_profile_labels_come_from_the_runs(monkeypatch, tmp_path):
     monkeypatch.setattr(measure, "CHEETAH", "Pendulum-v1")
     monkeypatch.setattr(measure, "resolve_precision", lambda precision, device: ("float32", "no AMX"))
     measure.profile(argparse.Namespace(out=tmp_path), tmp_path)
-    text = "\n".join(tables.measured(str(tmp_path / "throughput.profile.json")))
+    text = "\n".join(tables.measured(str(tmp_path / "profile.json")))
     table = [[cell.strip() for cell in line.strip("|").split("|")] for line in text.splitlines() if line.startswith("| ")]
     header, rows = table[0], {row[0]: row[1:] for row in table[2:]}
     assert header[1].startswith("defaults: ") and header[2].startswith("paper's N=8: "), text
@@ -538,7 +505,7 @@ def test_a_stopped_run_resumes_with_the_evaluations_of_a_run_never_stopped(env_i
     unbroken = training.execute(spec, "pytest")
     assert unbroken["status"] == "finished", unbroken.get("error")
 
-    options = checkpoint.CheckpointOptions(tmp_path / "checkpoints", freq, tmp_path / "running")
+    options = checkpoint.CheckpointOptions(tmp_path / "checkpoints", freq, tmp_path / "running", tmp_path / "study")
     write = checkpoint.write_checkpoint
 
     def write_then_stop(*args, **kwargs):
@@ -565,6 +532,10 @@ def test_a_stopped_run_resumes_with_the_evaluations_of_a_run_never_stopped(env_i
     progress = json.loads((options.progress_folder / "record.json").read_text())
     assert progress["status"] == "running" and progress["timesteps"] == 2 * freq
     assert np.load(options.progress_folder / "evaluations.npz")["timesteps"].tolist() == [freq, 2 * freq]
+    # And into its study, as a running run's row.
+    ((name, row),) = study.read_runs(options.study).items()
+    assert row["status"] == "running" and row["timesteps"] == 2 * freq and row["resumes"] == 1
+    assert study.read_evaluations(options.study)[name][0].tolist() == [freq, 2 * freq]
 
 
 def test_a_checkpoint_cut_short_leaves_the_previous_one(tmp_path, monkeypatch):
@@ -597,8 +568,11 @@ def test_a_grid_with_checkpoints_cleans_up_a_finished_run(tmp_path):
     args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--eval-freq", "100"])
     specs = run.build_grid(args)
     checkpointing = run.Checkpointing(100, tmp_path / "checkpoints")
-    summary = run.run_grid(specs, tmp_path / "logs", workers=1, checkpointing=checkpointing)
+    summary = run.run_grid(specs, tmp_path / "logs", workers=1, checkpointing=checkpointing, study=tmp_path / "study")
     assert len(summary.finished) == 1
+    # The running row the checkpoint wrote is replaced by the finished run's.
+    (row,) = study.read_runs(tmp_path / "study").values()
+    assert row["status"] == "finished" and row["n_timesteps"] == 200
     record = json.loads(next((tmp_path / "logs").glob("sap/*/record.json")).read_text())
     assert record["status"] == "finished" and record["commit"]
     assert not (tmp_path / "logs" / run.RUNNING).exists() or not any((tmp_path / "logs" / run.RUNNING).iterdir())
