@@ -169,7 +169,7 @@ def test_weighted_particle_gradient_is_eq_7_and_8(n_critics):
         p.means.mul_(0.5)  # keep every sampled action inside the clip
     noise = th.randn(5, 1) * 0.5
     p.zero_grad()
-    model.particle_objective(obs, noise=noise).backward()
+    model.particle_objective(obs, noise=noise)[0].backward()
 
     # Reference 1: eq. 7/8 term by term, grad_a Q from autograd on the concatenated network.
     grad_means = th.zeros_like(p.means)
@@ -211,7 +211,7 @@ def test_naive_particle_gradient_is_the_plain_q_gradient(n_critics):
         p.means.mul_(0.5)
     noise = th.randn(5, 1) * 0.5
     p.zero_grad()
-    model.particle_objective(obs, noise=noise).backward()
+    model.particle_objective(obs, noise=noise)[0].backward()
     expected = th.zeros_like(p.means)
     for s in obs:
         actions = (p.means + p.stds * noise).detach().requires_grad_(True)
@@ -231,7 +231,7 @@ def test_particle_gradient_vanishes_where_the_clip_is_active():
         p.stds.fill_(0.1)
     noise = th.tensor([[1.0], [1.0], [-1.0]])  # particles 0 and 2 land outside [-1, 1]
     p.zero_grad()
-    model.particle_objective(th.zeros(4, 1), noise=noise).backward()
+    model.particle_objective(th.zeros(4, 1), noise=noise)[0].backward()
     assert p.means.grad[0].item() == 0.0 and p.means.grad[2].item() == 0.0
     assert p.means.grad[1].item() != 0.0
 

@@ -9,13 +9,10 @@ from gymnasium import spaces
 
 from sb3_sap.sap.fast import TARGET_PRECISIONS
 
-PARTICLE_UPDATE_MODES = ("weighted", "naive", "none")
-RESAMPLING_MODES = ("random", "dpp", "none")
-# The range that alpha is kept in, learned or fixed. The entropy of the particle softmax cannot fall below log k
-# when k particles give the same action, so a target below it is never reached and a learned log alpha would fall
-# at Adam's rate until alpha underflowed and the soft target turned inf/NaN. Inside these bounds Q / alpha and the
-# soft value stay inside float32's range for the Q-values of a task, and at the lower bound the policy is greedy to
-# within float32's resolution.
+# The range that alpha is kept in, learned or fixed. The particle softmax's entropy cannot fall below log k when k
+# particles give the same action, so a learned log alpha chasing a lower target would fall until alpha underflowed and
+# the soft target turned inf/NaN. Inside these bounds Q / alpha and the soft value stay in float32's range for a task's
+# Q-values, and at the lower bound the policy is greedy to within float32's resolution.
 ENT_COEF_BOUNDS = (1e-6, 1e6)
 
 
@@ -27,60 +24,50 @@ def _is_finite(value: object) -> bool:
     return _is_number(value) and math.isfinite(cast(float, value))
 
 
-def _is_whole_number(value: object) -> bool:
-    return _is_finite(value) and float(cast(float, value)) == int(cast(float, value))
-
-
 # What a value must be, and how the error says it.
 Rule = tuple[Callable[[Any], bool], str]
 
 
 def _integer(low: int, none: bool = False) -> Rule:
     def valid(value: Any) -> bool:
-        return (none and value is None) or (_is_whole_number(value) and value >= low)
+        return (none and value is None) or (_is_finite(value) and value == int(value) and value >= low)
 
     return valid, ("None or " if none else "") + f"an integer >= {low}"
 
 
-def _positive() -> Rule:
-    return (lambda value: _is_finite(value) and value > 0), "a finite float > 0"
-
-
-def _unit_interval() -> Rule:
-    return (lambda value: _is_number(value) and 0 <= value <= 1), "a float in [0, 1]"
+POSITIVE: Rule = (lambda value: _is_finite(value) and value > 0), "a finite float > 0"
+UNIT_INTERVAL: Rule = (lambda value: _is_number(value) and 0 <= value <= 1), "a float in [0, 1]"
 
 
 def _one_of(choices: tuple[str, ...]) -> Rule:
     return (lambda value: value in choices), f"one of {choices}"
 
 
-# SAP's arguments, and SB3's that SAP checks (SB3 leaves them unchecked), each with its rule. ent_coef is checked
-# by parse_ent_coef, target_entropy where its range is known (it depends on n_particles).
+# SAP's arguments, and SB3's that SAP checks (SB3 leaves them unchecked). ent_coef is checked by parse_ent_coef,
+# target_entropy's range where it is known (it depends on n_particles).
 HYPERPARAMETER_RULES: dict[str, Rule] = {
     "batch_size": _integer(1),
     "learning_starts": _integer(0),
-    "tau": _unit_interval(),
-    "gamma": _unit_interval(),
+    "tau": UNIT_INTERVAL,
+    "gamma": UNIT_INTERVAL,
     "target_update_interval": _integer(1),
     "warmup_steps": _integer(0, none=True),
     "target_entropy": ((lambda value: value == "auto" or _is_finite(value)), "'auto' or a float"),
     "d_min": ((lambda value: value == "auto" or (_is_finite(value) and value >= 0)), "a finite float >= 0 or 'auto'"),
     "particle_update_interval": _integer(1),
-    "particle_update": _one_of(PARTICLE_UPDATE_MODES),
-    "resampling": _one_of(RESAMPLING_MODES),
+    "particle_update": _one_of(("weighted", "naive", "none")),
+    "resampling": _one_of(("random", "dpp", "none")),
     "target_precision": _one_of(TARGET_PRECISIONS),
 }
 # The policy's settings of the method (policies.POLICY_SETTINGS), given in policy_kwargs.
 POLICY_SETTING_RULES: dict[str, Rule] = {
     "n_particles": _integer(1),
-    "sigma_max": _positive(),
+    "sigma_max": POSITIVE,
     "n_critics": _integer(1),
     "refine_steps": _integer(0),
-    "refine_step_size": _positive(),
+    "refine_step_size": POSITIVE,
     "particle_init_range": ((lambda value: _is_number(value) and 0 < value <= 1), "a float in (0, 1]"),
 }
-# SAP's arguments that reach the policy through SAP alone.
-OWN_POLICY_ARGUMENTS = ("ent_coef", "particle_learning_rate")
 
 
 def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
@@ -105,39 +92,37 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
-def check_hyperparameters(values: dict[str, Any], settings: dict[str, Any]) -> None:
+def check_hyperparameters(model: Any, policy_kwargs: dict[str, Any]) -> None:
     """
     Raise a ValueError that names the parameter for each value SAP cannot run with.
 
-    :param values: the value of each of ``HYPERPARAMETER_RULES``, and ``ent_coef``
-    :param settings: the policy's settings of the method (``policies.policy_settings`` of SAP's ``policy_kwargs``)
+    :param model: the SAP model, whose attributes hold ``HYPERPARAMETER_RULES``' values and ``ent_coef``
+    :param policy_kwargs: its ``policy_kwargs``, for ``POLICY_SETTING_RULES`` (a setting left out takes its default)
     """
     for name, (valid, what) in HYPERPARAMETER_RULES.items():
-        if not valid(values[name]):
-            raise ValueError(f"{name} must be {what}, got {values[name]!r}")
-    parse_ent_coef(values["ent_coef"])
-    for name, value in settings.items():
-        valid, what = POLICY_SETTING_RULES[name]
-        if not valid(value):
-            raise ValueError(f"policy_kwargs[{name!r}] must be {what}, got {value!r}")
-    if values["particle_update"] == "none" and values["resampling"] != "none":
-        # "none" is the authors' Fixed ablation: no particle step, no re-draw and no target-particle update.
+        if not valid(getattr(model, name)):
+            raise ValueError(f"{name} must be {what}, got {getattr(model, name)!r}")
+    parse_ent_coef(model.ent_coef)
+    for name, (valid, what) in POLICY_SETTING_RULES.items():
+        if name in policy_kwargs and not valid(policy_kwargs[name]):
+            raise ValueError(f"policy_kwargs[{name!r}] must be {what}, got {policy_kwargs[name]!r}")
+    if model.particle_update == "none" and model.resampling != "none":
         raise ValueError(
-            f"particle_update='none' (fixed particles) cannot be combined with resampling={values['resampling']!r}: "
+            f"particle_update='none' (fixed particles) cannot be combined with resampling={model.resampling!r}: "
             "fixed particles are never re-drawn, so pass resampling='none' too"
         )
 
 
 def check_policy_kwargs(policy_kwargs: dict[str, Any], **own: Any) -> None:
     """
-    Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives (there is one route for each), unless
-    it only repeats SAP's value, as the ``policy_kwargs`` of a model does.
+    Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives, unless it only repeats SAP's value,
+    as a model's ``policy_kwargs`` do.
 
     :param policy_kwargs: the caller's ``policy_kwargs``
-    :param own: the values SAP gives the policy for ``OWN_POLICY_ARGUMENTS``
+    :param own: the values SAP gives the policy (``ent_coef``, ``particle_learning_rate``)
     """
-    for name in OWN_POLICY_ARGUMENTS:
-        if name in policy_kwargs and policy_kwargs[name] != own[name]:
+    for name, value in own.items():
+        if name in policy_kwargs and policy_kwargs[name] != value:
             raise ValueError(
                 f"policy_kwargs[{name!r}]={policy_kwargs[name]!r}: {name} is an argument of SAP, so give it as "
                 f"SAP({name}=...) and leave it out of policy_kwargs"
@@ -151,13 +136,13 @@ def check_action_space(action_space: spaces.Space | None) -> None:
         raise ValueError(f"SAP needs a bounded action space: action_space={action_space} has infinite bounds")
 
 
-def non_finite(value: np.ndarray | dict[str, np.ndarray]) -> tuple[str | None, np.ndarray] | None:
-    """:return: the first float array of ``value`` (an array, or a dict of them) that holds a NaN or an infinity, and
-    its key (None for an array), or None where there is none"""
+def non_finite(name: str, value: np.ndarray | dict[str, np.ndarray]) -> tuple[str, np.ndarray] | None:
+    """:return: the first float array of ``value`` (an array, or a dict of them) that holds a NaN or an infinity,
+    named ``name`` or ``name[key]``, or None where there is none"""
     for key, array in value.items() if isinstance(value, dict) else [(None, value)]:
         array = np.asarray(array)
         if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
-            return key, array
+            return (name if key is None else f"{name}[{key!r}]"), array
     return None
 
 
@@ -165,16 +150,14 @@ def check_finite(name: str, value: np.ndarray | dict[str, np.ndarray] | None, st
     """
     Raise a ValueError when an observation or a reward from the environment holds a NaN or an infinity.
 
-    :param name: what the value is, for the message (``"reward"``, ``"observation"``)
-    :param value: an array with one row per env, or a dict of them (Dict observations)
+    :param name: what the value is (``"reward"``, ``"observation"``)
+    :param value: an array with one row per env, or a dict of them
     :param step: the model's ``num_timesteps``, for the message
     """
-    found = None if value is None else non_finite(value)
+    found = None if value is None else non_finite(name, value)
     if found is not None:
-        key, array = found
-        what = name if key is None else f"{name}[{key!r}]"
         raise ValueError(
-            f"The environment returned a non-finite {what} at step {step}: {array.tolist()}. "
+            f"The environment returned a non-finite {found[0]} at step {step}: {found[1].tolist()}. "
             "SAP would learn a NaN Q from it. Wrap the environment in SB3's VecCheckNan(env, raise_exception=True) "
             "to find the step and action that produced it"
         )

@@ -25,26 +25,19 @@ from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, ParticleQEvaluator, per_s
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.refinement import QAndGradient, autograd_q_and_gradient, refine_actions
 
-# Up to this many particles, one state acts in numpy (ActionParticlePolicy._act_in_numpy), one forward pass per
-# particle; with more, torch's one product over all of them costs less.
+# Up to this many particles, one state acts in numpy, a forward pass per particle; with more, torch's one product
+# over all of them costs less.
 MAX_NUMPY_PARTICLES = 16
 
 
 class ParticleCritic(BaseModel):
     """
-    One or more Q networks ``Q(s, a) = MLP([phi(s), a])``. The first layer ``W [phi(s); a] + b`` is
-    stored as ``W_s phi(s) + b`` plus ``W_a a``, which is the same function. It lets ``q_particles``
-    evaluate B states against N shared particles with the state part computed once per state and the
-    action part once per particle, instead of pushing B x N concatenated rows through the first layer.
-    ``q_particles`` is the reference; ``fast.ParticleQEvaluator`` computes it faster without autograd.
+    One or more Q networks ``Q(s, a) = MLP([phi(s), a])``, the first layer ``W [phi(s); a] + b`` stored as
+    ``W_s phi(s) + b`` plus ``W_a a``: ``q_particles`` computes the state part once per state and the action part once
+    per particle, instead of B x N concatenated rows. The arguments not listed are those of SB3's ``ContinuousCritic``.
 
-    :param observation_space: observation space
-    :param action_space: action space
     :param net_arch: hidden layer sizes of each Q network (at least one)
-    :param features_extractor: network that extracts features from the observations
     :param features_dim: number of features
-    :param activation_fn: activation function
-    :param normalize_images: whether to divide images by 255
     :param n_critics: number of Q networks
     """
 
@@ -75,7 +68,7 @@ class ParticleCritic(BaseModel):
         self.action_layers = nn.ModuleList()
         self.heads = nn.ModuleList()
         for _ in range(n_critics):
-            # Initialise as one Linear on the concatenation, so the split keeps SB3's usual init.
+            # Initialised as one Linear on the concatenation, so the split keeps SB3's usual init.
             joint = nn.Linear(features_dim + action_dim, net_arch[0])
             state_layer = nn.Linear(features_dim, net_arch[0])
             action_layer = nn.Linear(action_dim, net_arch[0], bias=False)
@@ -88,32 +81,18 @@ class ParticleCritic(BaseModel):
             self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        """
-        :param obs: a batch of observations
-        :param actions: one action per observation, shape ``(B, D)``
-        :return: one ``(B, 1)`` tensor of Q-values per critic
-        """
+        """:return: one ``(B, 1)`` tensor of Q-values per critic, for one action ``(B, D)`` per observation"""
         return tuple(self.q_actions(self.extract_features(obs, self.features_extractor), actions).unsqueeze(-1))
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """
-        The first Q network alone, as SB3's ``ContinuousCritic.q1_forward``, for code written against SAC's and TD3's
-        critics. As there, the features are extracted without gradient.
-
-        :param obs: a batch of observations
-        :param actions: one action per observation, shape ``(B, D)``
-        :return: Q-values of shape ``(B, 1)``
-        """
+        """:return: the first Q network's ``(B, 1)`` Q-values, features extracted without gradient, as SB3's
+        ``ContinuousCritic.q1_forward``"""
         with th.no_grad():
             features = self.extract_features(obs, self.features_extractor)
         return self.heads[0](self.state_layers[0](features) + self.action_layers[0](actions))
 
     def q_actions(self, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        """
-        :param features: extracted features, shape ``(B, F)``
-        :param actions: one action per state, shape ``(B, D)``
-        :return: Q-values of shape ``(n_critics, B)``
-        """
+        """:return: Q-values ``(n_critics, B)`` of features ``(B, F)`` at one action ``(B, D)`` per state"""
         return th.stack(
             [
                 head(state_layer(features) + action_layer(actions)).squeeze(-1)
@@ -123,11 +102,9 @@ class ParticleCritic(BaseModel):
 
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
-        Q of every state against every particle, in one batched pass per critic.
-
         :param features: extracted features, shape ``(B, F)``
         :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``
-        :return: Q-values of shape ``(n_critics, B, N)``
+        :return: Q-values of every state at every particle, shape ``(n_critics, B, N)``
         """
         return th.stack(
             [
@@ -138,8 +115,8 @@ class ParticleCritic(BaseModel):
 
     @functools.cached_property
     def relu_heads(self) -> bool:
-        """Whether every head is ReLU, Linear, ReLU, ..., Linear(-> 1), with biases: the network that the bfloat16
-        evaluation and the hand-made gradient compute (``activation_fn=nn.ReLU``, SAP's default)."""
+        """Whether every head is ReLU, Linear, ReLU, ..., Linear(-> 1), with biases: what the bfloat16 evaluation and
+        the hand-made gradients compute (``activation_fn=nn.ReLU``)."""
         heads = [list(cast(nn.Sequential, head)) for head in self.heads]
         return all(
             all(isinstance(module, nn.ReLU) for module in head[0::2])
@@ -149,11 +126,9 @@ class ParticleCritic(BaseModel):
 
     def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
         """
-        Q averaged over the critics, and its gradient in the action, for these states: what
-        ``refinement.refine_actions`` climbs. The state part of the first layer is computed here, once. A ReLU
-        critic is differentiated by hand (a backward pass through each ReLU's output), with no autograd graph;
-        the few rows of acting make autograd's bookkeeping cost more than the products themselves. Another
-        activation goes through autograd.
+        Q averaged over the critics, and its gradient in the action, for these states: what ``refine_actions`` climbs.
+        A ReLU critic is differentiated by hand, without the autograd graph that costs more than the few rows of acting;
+        another activation goes through autograd.
 
         :param features: extracted features, shape ``(B, F)``
         :return: a function from actions ``(B, D)`` to ``(Q (B,), dQ/da (B, D))``
@@ -201,14 +176,8 @@ def relu_backward(gradient: th.Tensor, output: th.Tensor) -> th.Tensor:
 
 
 def soft_value(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
-    """
-    ``V = alpha * logsumexp_i(Q_i / alpha)`` over the last dimension. ``torch.logsumexp`` subtracts
-    the maximum first, so neither a tiny alpha nor a large ``|Q|`` overflows.
-
-    :param q_values: Q-values, particles on the last dimension
-    :param ent_coef: the entropy coefficient alpha
-    :return: the soft state value
-    """
+    """:return: ``V = alpha * logsumexp_i(Q_i / alpha)`` over the last dimension (``logsumexp`` subtracts the maximum
+    first, so neither a tiny alpha nor a large ``|Q|`` overflows)"""
     return ent_coef * th.logsumexp(q_values / ent_coef, dim=-1)
 
 
@@ -219,10 +188,7 @@ def softmax_entropy(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tens
 
 
 def critic_net_arch(net_arch: list[int] | dict[str, list[int]]) -> list[int]:
-    """
-    :param net_arch: the Q network's hidden layer sizes, as a list or in SAC's form ``dict(qf=[...])``
-    :return: them as a list
-    """
+    """:return: the Q network's hidden layer sizes, given as a list or in SAC's form ``dict(qf=[...])``, as a list"""
     if isinstance(net_arch, dict):
         if set(net_arch) != {"qf"}:
             raise ValueError(
@@ -237,15 +203,15 @@ def critic_net_arch(net_arch: list[int] | dict[str, list[int]]) -> list[int]:
 
 class ActionParticlePolicy(BasePolicy):
     """
-    Policy of SAP (eq. 5): ``pi(a_i | s) = softmax_i(Q(s, a_i) / alpha)`` over N Gaussian action
-    particles ``a_i = mu_i + sigma_i * eps_i``. The particle set takes the place of SAC's actor.
+    Policy of SAP (eq. 5): ``pi(a_i | s) = softmax_i(Q(s, a_i) / alpha)`` over N Gaussian action particles
+    ``a_i = mu_i + sigma_i * eps_i``, which take the place of SAC's actor.
 
     :param observation_space: observation space
     :param action_space: action space (a bounded Box)
     :param lr_schedule: learning rate schedule of the critic
-    :param net_arch: hidden layers of the Q network. Default ``[256, 256]``, SAC's; the paper's text and Table I
-        describe ``[400, 300, 300]`` (the authors' code uses a 300/400 network with the action entering at the
-        second layer). SAC's form ``dict(qf=[...])`` is taken too; SAP has no actor, so a ``"pi"`` entry is refused
+    :param net_arch: hidden layers of the Q network, as a list or as SAC's ``dict(qf=[...])`` (SAP has no actor).
+        Default ``[256, 256]``, SAC's; the paper describes ``[400, 300, 300]`` (the authors' code: 300/400, the
+        action entering at the second layer)
     :param activation_fn: activation function
     :param features_extractor_class: features extractor to use
     :param features_extractor_kwargs: keyword arguments of the features extractor
@@ -253,19 +219,18 @@ class ActionParticlePolicy(BasePolicy):
     :param optimizer_class: optimizer of the critic and of the particles
     :param optimizer_kwargs: extra keyword arguments of the optimizer; for Adam and AdamW, None means
         ``{"fused": True}``
-    :param n_critics: number of Q networks (default 2, as SAC's; the paper: 1). With more than one, the soft target
-        takes their minimum, while acting and the particle step use their mean
-    :param n_particles: number of particles N, the paper's N_A (default 8; paper Table I: 128)
-    :param sigma_max: upper bound of every particle std, in the scaled action space (default 0.058; authors' code:
-        bound / 10, 0.1)
+    :param n_critics: number of Q networks (SAC's 2; the paper: 1). The soft target takes their minimum, acting and
+        the particle step their mean
+    :param n_particles: number of particles N, the paper's N_A (paper: 128)
+    :param sigma_max: upper bound of every particle std, in the scaled action space (authors' code: bound / 10)
     :param ent_coef: the entropy coefficient alpha of the softmax (SAP sets it from its own ``ent_coef``)
-    :param particle_learning_rate: (initial) learning rate of the particle means and stds (SAP sets it from its own)
+    :param particle_learning_rate: initial learning rate of the particles (SAP sets it from its own)
     :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
-        particle's mean make the action per-state (``refinement.refine_actions``). Default 5; 0 is the paper's
-        policy. The soft target and the particle step are unchanged
-    :param refine_step_size: length of the first refinement step, in the scaled action space (default 0.1)
+        particle's mean make the action per-state (``refinement.refine_actions``); 0 is the paper's policy. The soft
+        target and the particle step are unchanged
+    :param refine_step_size: length of the first refinement step, in the scaled action space
     :param particle_init_range: beyond the paper: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the
-        scaled action space (default 0.5; the paper's is 1, the whole box); SAP's ``d_min="auto"`` scales with it
+        scaled action space (the paper's is 1, the whole box); SAP's ``d_min="auto"`` scales with it
     """
 
     critic: ParticleCritic
@@ -303,8 +268,7 @@ class ActionParticlePolicy(BasePolicy):
             optimizer_class=optimizer_class,
             optimizer_kwargs=optimizer_kwargs,
             normalize_images=normalize_images,
-            # The particles live in [-1, 1]^D, so predict() must rescale to the env's bounds.
-            squash_output=True,
+            squash_output=True,  # the particles live in [-1, 1]^D: predict() rescales to the env's bounds
         )
         self.net_arch = [256, 256] if net_arch is None else critic_net_arch(net_arch)
         self.activation_fn = activation_fn
@@ -322,13 +286,9 @@ class ActionParticlePolicy(BasePolicy):
         self._build(lr_schedule)
 
     def _build(self, lr_schedule: Schedule) -> None:
+        # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
         self.critic = self.make_critic()
-        self.critic.optimizer = self.optimizer_class(
-            self.critic.parameters(),
-            lr=lr_schedule(1),
-            # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
-            **self.optimizer_kwargs,  # type: ignore[call-arg]
-        )
+        self.critic.optimizer = self.optimizer_class(self.critic.parameters(), lr=lr_schedule(1), **self.optimizer_kwargs)  # type: ignore[call-arg]
         self.critic_target = self.make_critic()
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
@@ -336,26 +296,22 @@ class ActionParticlePolicy(BasePolicy):
         self.particles = ActionParticles(
             self.n_particles, get_action_dim(self.action_space), self.sigma_max, self.particle_init_range
         )
-        self.particles.optimizer = self.optimizer_class(
-            self.particles.parameters(),
-            lr=self.particle_learning_rate,
-            # As in SB3's own policies: Optimizer's signature does not say that subclasses take lr and options.
-            **self.optimizer_kwargs,  # type: ignore[call-arg]
-        )
+        lr = self.particle_learning_rate
+        self.particles.optimizer = self.optimizer_class(self.particles.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         # Buffers, so that alpha travels with the weights (save, load, get_parameters). A learned alpha is the exp of
         # its log, which is learned: the log travels too, as exp and log do not undo each other to the bit.
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
         self.register_buffer("log_ent_coef_tensor", th.tensor(math.log(float(self.ent_coef))))
         # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
         self.q_evaluator = ParticleQEvaluator(self.critic)
-        # One state acts on a CPU on numpy views of the critic's weights (cpu_acting).
+        # One state acts on a CPU on numpy views of the critic's weights.
         self.critic_arrays = CriticArrays(self.critic)
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
         return ParticleCritic(
             self.observation_space,
-            cast(spaces.Box, self.action_space),  # SAP.__init__ checks that it is a bounded Box
+            cast(spaces.Box, self.action_space),  # SAP checks that it is a bounded Box
             net_arch=self.net_arch,
             features_extractor=features_extractor,
             features_dim=features_extractor.features_dim,
@@ -384,8 +340,7 @@ class ActionParticlePolicy(BasePolicy):
 
     def particle_q_values(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """
-        The Q-values the policy acts on: the mean over the critics (the only one when ``n_critics=1``),
-        differentiable with respect to the particles (the particle step's objective).
+        The Q-values the policy acts on: the mean over the critics, differentiable in the particles.
 
         :param features: extracted features, shape ``(B, F)``
         :param particles: actions shared by all states, shape ``(N, D)``
@@ -404,24 +359,18 @@ class ActionParticlePolicy(BasePolicy):
         deterministic: bool = False,
     ) -> tuple[np.ndarray, tuple[np.ndarray, ...] | None]:
         """SB3's ``predict``, which first refuses an observation that holds a NaN or an infinity."""
-        found = non_finite(observation)
+        found = non_finite("observation", observation)
         if found is not None:
-            key, array = found
-            what = "observation" if key is None else f"observation[{key!r}]"
             raise ValueError(
-                f"predict() got a non-finite {what}: {array.tolist()}. SAP's policy compares Q-values at its "
+                f"predict() got a non-finite {found[0]}: {found[1].tolist()}. SAP's policy compares Q-values at its "
                 "particles, which a NaN or an infinity makes meaningless"
             )
         return super().predict(observation, state, episode_start, deterministic)
 
     def unscale_action(self, scaled_action: np.ndarray) -> np.ndarray:
         """
-        Rescale an action from ``[-1, 1]`` to the action space's ``[low, high]``, in its dtype. A mean on the box's
-        surface (where the projection puts it) maps to the bound itself: ``low + (a + 1) / 2 * (high - low)``
-        alone can round one step past it.
-
-        :param scaled_action: the action in ``[-1, 1]``
-        :return: the action in the environment's bounds
+        Rescale an action from ``[-1, 1]`` to the action space's ``[low, high]``, in its dtype. The clip maps a mean on
+        the box's surface to the bound itself, which ``low + (a + 1) / 2 * (high - low)`` alone can round past.
         """
         action_space = cast(spaces.Box, self.action_space)
         low, high = action_space.low, action_space.high
@@ -429,18 +378,16 @@ class ActionParticlePolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
-        Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: sample the particles,
-        then an index from ``softmax_i(Q(s, a_i) / alpha)``, as the authors act in training; each state of the
-        batch has its own draw of the particles, so that several envs act independently. With
-        ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action
-        keeps its particle's noise around the refined mean.
+        Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: an index from
+        ``softmax_i(Q(s, a_i) / alpha)`` over a draw of the particles per state, as the authors act in training. With
+        ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action keeps its
+        particle's noise around the refined mean.
         """
-        # Acting needs no gradient: inference mode also skips autograd's bookkeeping (version counters, view
-        # tracking), which costs more than the small products of acting. Refining on a critic that is not ReLU
-        # differentiates it by autograd, which inference mode forbids.
+        # Inference mode also skips autograd's bookkeeping, which costs more than the small products of acting.
+        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids.
         inference = self.refine_steps == 0 or self.critic.relu_heads
         if not inference and th.is_inference_mode_enabled():
-            # Autograd is needed, also under a caller's inference mode: out of it, on ordinary copies of its tensors.
+            # Out of a caller's inference mode, on ordinary copies of its tensors.
             with th.inference_mode(False), th.no_grad():
                 if isinstance(observation, dict):
                     return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
@@ -453,7 +400,6 @@ class ActionParticlePolicy(BasePolicy):
     def _act(self, observation: PyTorchObs, deterministic: bool) -> th.Tensor:
         features = self.critic.extract_features(observation, self.critic.features_extractor)
         if self.refine_steps > 0 and self.n_particles <= MAX_NUMPY_PARTICLES and self.critic_arrays.applies(features):
-            # One state on a CPU (one environment): applies() has just refreshed the views.
             return self._act_in_numpy(NumpyMeanQ(self.critic_arrays, features), deterministic)
         if deterministic:
             index = self.q_evaluator(features, self.particles.means).mean(dim=0).argmax(dim=1)
@@ -477,12 +423,9 @@ class ActionParticlePolicy(BasePolicy):
 
     def _act_in_numpy(self, mean_q: NumpyMeanQ, deterministic: bool) -> th.Tensor:
         """
-        ``_act`` for one state, in numpy (``cpu_acting``): the particles' Q-values, the choice and the
-        hill-climb, each of whose small operations costs a fraction of a torch operation's fixed cost. The
-        particles are drawn and the index is sampled by torch's generator, as on the batched path.
+        ``_act`` for one state in numpy, whose small operations cost a fraction of a torch operation's fixed cost. The
+        particles and the index are drawn by torch's generator, as on the batched path.
 
-        :param mean_q: Q of the state, averaged over the critics
-        :param deterministic: act by the best mean, or sample the softmax policy
         :return: the action, shape ``(1, D)``
         """
         means = self.particles.means.detach().numpy()
@@ -509,20 +452,11 @@ class ActionParticlePolicy(BasePolicy):
 
 MlpPolicy = ActionParticlePolicy
 
-# The policy's own settings of the method, given in SAP's policy_kwargs, and their defaults: the signature above is
-# their one home. SAP checks them when it is built.
+# The policy's own settings of the method, given in SAP's policy_kwargs, with their defaults from the signature above.
 POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size", "particle_init_range")
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }
-
-
-def policy_settings(policy_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """
-    :param policy_kwargs: SAP's ``policy_kwargs``
-    :return: the value of each of the policy's settings of the method: the given one, or the policy's default
-    """
-    return {name: policy_kwargs.get(name, default) for name, default in POLICY_SETTING_DEFAULTS.items()}
 
 
 class CnnPolicy(ActionParticlePolicy):

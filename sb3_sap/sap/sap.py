@@ -25,7 +25,6 @@ from torch.nn import functional as F
 
 from sb3_sap.sap.checks import (
     ENT_COEF_BOUNDS,
-    HYPERPARAMETER_RULES,
     check_action_space,
     check_finite,
     check_hyperparameters,
@@ -42,26 +41,22 @@ from sb3_sap.sap.policies import (
     MlpPolicy,
     MultiInputPolicy,
     ParticleCritic,
-    policy_settings,
     soft_value,
     softmax_entropy,
 )
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
-# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N, so that it scales
-# with N.
+# target_entropy="auto" aims the particle softmax at this fraction of its largest entropy, log N.
 TARGET_ENTROPY_FRACTION = 0.5
-# A learned alpha's loss needs the acting policy's mean entropy, a B x N evaluation of the online critic: on this many
-# of the batch's states it costs a thirty-second of a 256-state batch, and estimates the same mean.
+# A learned alpha's loss measures the acting policy's entropy, a B x N evaluation of the online critic, on this many
+# of the batch's states: a thirty-second of the cost on a 256-state batch, for the same mean.
 ENTROPY_STATES = 8
 
 
 def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
-    """
-    :return: ``n_states`` of a batch of observations, evenly spaced through it (each key's, for a dict): a batch
-        may be ordered, as HER's is (real transitions first, relabelled ones after)
-    """
+    """:return: ``n_states`` observations evenly spaced through the batch (each key's, for a dict), as a batch may be
+    ordered (HER's: real transitions first, relabelled ones after)"""
 
     def spread(values: th.Tensor) -> th.Tensor:
         return values[:: max(1, values.shape[0] // n_states)][:n_states]
@@ -74,10 +69,8 @@ def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
 class AfterPolicyLoad:
     """
     The post-hook of the policy's ``load_state_dict``: it tells the algorithm that new weights came in. It holds a
-    weak reference, so that the policy does not keep the algorithm alive. A deep copy of the algorithm gives its
-    policy a hook on the copy; a policy copied or pickled alone has no algorithm to tell.
-
-    :param model: the algorithm whose policy it hooks
+    weak reference, so that the policy does not keep the algorithm alive; a deep copy hooks the copied algorithm, a
+    policy copied or pickled alone has none.
     """
 
     def __init__(self, model: "SAP | None") -> None:
@@ -98,37 +91,33 @@ class AfterPolicyLoad:
 
 class SAP(OffPolicyAlgorithm):
     """
-    Soft Action Particle method. A set of N Gaussian action particles replaces the actor; the policy is
-    ``softmax_i(Q(s, a_i) / alpha)`` and the critic learns from the soft target
-    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)``, with the Polyak-averaged target particles.
-    Every ``particle_update_interval`` gradient steps the particles climb the policy-weighted gradient of Q
-    (eq. 7/8), their means are projected back into the action box, and crowded particles are resampled (eq. 9).
+    Soft Action Particle method (SAP). N Gaussian action particles replace the actor: the policy is
+    ``softmax_i(Q(s, a_i) / alpha)``, the critic learns from the soft target
+    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)`` at the Polyak-averaged target particles, and every
+    ``particle_update_interval`` gradient steps the particles climb the policy-weighted gradient of Q (eq. 7/8), their
+    means are projected back into the action box, and crowded particles are resampled (eq. 9).
 
-    Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019.
-    The method is the paper's. The defaults are not its settings: they are tuned for short budgets (see the
-    benchmarks in the documentation), with alpha learned (``ent_coef="auto"``). Each parameter names the authors'
-    value (their code: rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
+    Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019. The defaults
+    are tuned for short budgets (see the benchmarks), with alpha learned. Each parameter names the authors' value
+    (their code: rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
     ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``. The policy's settings of the method (``n_particles``,
     ``sigma_max``, ``n_critics``, ``refine_steps``, ``refine_step_size``, ``particle_init_range``) are arguments of
     :class:`~sb3_sap.ActionParticlePolicy`, given in ``policy_kwargs``, as SAC takes ``n_critics``.
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: learning rate of the Q network and of log alpha, a float or a schedule (default 1.66e-3;
-        authors' code: 1e-4)
-    :param particle_learning_rate: Adam learning rate of the particle means and stds, a float or a schedule
-        (default 1.9e-3; authors' code: 1e-2)
+    :param learning_rate: learning rate of the Q network and of log alpha, a float or a schedule (authors' code: 1e-4)
+    :param particle_learning_rate: learning rate of the particle means and stds, a float or a schedule (authors'
+        code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
-    :param learning_starts: how many steps to collect before the first gradient step (SB3's meaning; default
-        10,000, the authors' and rl-zoo3's for MuJoCo)
-    :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian instead of
-        its softmax policy, as the authors' 10,000 initial steps do. ``None`` (default): as long as
-        ``learning_starts``, so nothing learns while it lasts, as in SB3. The authors train during it: their
-        setting is ``learning_starts=batch_size, warmup_steps=10_000``
-    :param batch_size: minibatch size (default 256, as SAC's; authors' code: 100)
-    :param tau: Polyak coefficient of the target critic and the target particles (default 0.0106; paper and code:
-        0.001)
-    :param gamma: discount factor (default 0.9995; authors' code: 0.99)
+    :param learning_starts: how many steps to collect before the first gradient step (the authors' 10,000 and
+        rl-zoo3's for MuJoCo)
+    :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian instead of its
+        softmax policy. ``None``: ``learning_starts``, so nothing learns meanwhile, as in SB3. The authors train during
+        it: their setting is ``learning_starts=batch_size, warmup_steps=10_000``
+    :param batch_size: minibatch size (authors' code: 100)
+    :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
+    :param gamma: discount factor (authors' code: 0.99)
     :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
     :param action_noise: optional extra action noise; SAP explores through its softmax without it
@@ -137,29 +126,28 @@ class SAP(OffPolicyAlgorithm):
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
     :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target: a float in
-        ``ENT_COEF_BOUNDS`` (fixed), or ``"auto"`` (default, as SAC's): log alpha is learned so that the entropy of
-        the acting policy's softmax, measured on ``ENTROPY_STATES`` of each batch's states, tracks
-        ``target_entropy``, as SAC does for its temperature; ``"auto_0.1"`` starts it at 0.1 instead of 1.0. A
-        learned alpha stays inside ``ENT_COEF_BOUNDS``. The authors fix it (their grid: 0.5, 0.1, 0.01)
-    :param target_entropy: the entropy, in nats, that ``ent_coef="auto"`` aims the particle softmax at. It lies in
-        ``[0, log N]``; ``"auto"`` is ``TARGET_ENTROPY_FRACTION * log(N)``
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9), or ``"auto"``
-        (default): ``particles.auto_d_min`` for N and the action dimension (0.95 for N = 8 in 6 dimensions),
-        times ``particle_init_range``; ``d_min_`` holds the value in use. The authors' code compares the squared
-        distance with its ``min_d``: their HalfCheetah value 0.3 is ``d_min = sqrt(0.3) = 0.548``
-    :param particle_update_interval: gradient steps between particle updates, the paper's c (default 50; paper and
-        code: 100)
+        ``ENT_COEF_BOUNDS`` (fixed), or ``"auto"``: log alpha is learned, inside ``ENT_COEF_BOUNDS``, so that the
+        acting policy's softmax entropy on ``ENTROPY_STATES`` of each batch's states tracks ``target_entropy``, as SAC
+        learns its temperature; ``"auto_0.1"`` starts it at 0.1 instead of 1.0. The authors fix it (their grid: 0.5,
+        0.1, 0.01)
+    :param target_entropy: the entropy in nats that ``ent_coef="auto"`` aims at, in ``[0, log N]``; ``"auto"`` is
+        ``TARGET_ENTROPY_FRACTION * log(N)``
+    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). ``"auto"``:
+        ``particles.auto_d_min`` for N and the action dimension (0.95 for N = 8 in 6 dimensions), times
+        ``particle_init_range``; ``d_min_`` holds the value in use. The authors compare the squared distance with
+        their ``min_d``: their HalfCheetah value 0.3 is ``d_min = sqrt(0.3) = 0.548``
+    :param particle_update_interval: gradient steps between particle updates, the paper's c (paper and code: 100)
     :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q, the "Grad"
-        ablation) or ``"none"``: the "Fixed particles" ablation, as in the authors' code: the particles and their
-        target copies never change. It needs ``resampling="none"``
+        ablation) or ``"none"`` (the "Fixed particles" ablation: the particles and their targets never change; it
+        needs ``resampling="none"``)
     :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice for
         Swimmer and Hopper) or ``"none"``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation of the target critic runs
-        (``fast.ParticleQEvaluator``). ``"float32"``: exact. ``"bfloat16"``: its hidden layers on a bfloat16 copy
-        of the target critic (Q within about 0.1%). ``"auto"`` (default) picks bfloat16 where the hardware
-        multiplies it fast (a CPU with AMX, a CUDA device with bfloat16) and float32 elsewhere, once, at set-up:
-        ``target_precision_`` holds the choice, a saved model keeps it, and ``verbose=1`` prints it
+        (``fast.ParticleQEvaluator``): ``"float32"`` (exact), ``"bfloat16"`` (its hidden layers on a bfloat16 copy,
+        Q within about 0.1%) or ``"auto"``: bfloat16 where the hardware multiplies it fast (a CPU with AMX, a CUDA
+        device with bfloat16), chosen once at set-up and kept in ``target_precision_`` (and by a saved model);
+        ``verbose=1`` prints the choice
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: arguments of the policy (``net_arch``, ``n_particles``, ``refine_steps``, ...)
@@ -216,8 +204,7 @@ class SAP(OffPolicyAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        # Set and checked before SB3's __init__, so that a bad value raises before an environment is built. SB3's own
-        # settings among them are set again there, to the same values.
+        # Set and checked before SB3's __init__, so that a bad value raises before an environment is built.
         self.particle_learning_rate = particle_learning_rate
         self.warmup_steps = warmup_steps
         self.batch_size, self.learning_starts, self.tau, self.gamma = batch_size, learning_starts, tau, gamma
@@ -229,9 +216,9 @@ class SAP(OffPolicyAlgorithm):
         self.resampling = resampling
         self.target_update_interval = target_update_interval
         self.target_precision = target_precision
-        # What "auto" resolved to, once: a saved model keeps it (see _setup_target_evaluation).
+        # What "auto" resolved to, once: a saved model keeps it.
         self.target_precision_: str | None = None
-        self._check_hyperparameters(policy_kwargs or {})
+        check_hyperparameters(self, policy_kwargs or {})
         # What the policy gets from SAP's own arguments: a caller's policy_kwargs may only repeat it.
         check_policy_kwargs(
             policy_kwargs or {},
@@ -265,41 +252,34 @@ class SAP(OffPolicyAlgorithm):
             seed=seed,
             support_multi_env=True,
             sde_support=False,
-            # Checked by check_action_space, with a message that says what is wrong.
-            supported_action_spaces=None,
+            supported_action_spaces=None,  # check_action_space says what is wrong
         )
         if _init_setup_model:
             self._setup_model()
 
-    def _check_hyperparameters(self, policy_kwargs: dict[str, Any]) -> None:
-        values = {name: getattr(self, name) for name in [*HYPERPARAMETER_RULES, "ent_coef"]}
-        check_hyperparameters(values, policy_settings(policy_kwargs))
-
     def _setup_model(self) -> None:
         check_action_space(self.action_space)
-        # Again here for SAP.load, which restores the attributes without __init__'s arguments.
-        self._check_hyperparameters(self.policy_kwargs)
-        # From ent_coef on every set-up, also SAP.load's: SAP.load(path, ent_coef=...) switches the rule.
+        # Again for SAP.load, which restores the attributes without __init__; ent_coef is parsed again, so that
+        # SAP.load(path, ent_coef=...) switches the rule.
+        check_hyperparameters(self, self.policy_kwargs)
         self.initial_ent_coef, self.learn_ent_coef = parse_ent_coef(self.ent_coef)
         self.particle_lr_schedule = FloatSchedule(self.particle_learning_rate)
-        # Each setting of the method in its default's type, checked first: 2.5 particles raise, 8.0 become 8.
+        # Each setting of the method in its default's type (checked first: 2.5 particles raise, 8.0 become 8).
         settings = {
-            name: type(POLICY_SETTING_DEFAULTS[name])(value) for name, value in policy_settings(self.policy_kwargs).items()
+            name: type(default)(self.policy_kwargs.get(name, default)) for name, default in POLICY_SETTING_DEFAULTS.items()
         }
         # "auto" is the distance for means uniform in the whole box, scaled to the range they are drawn from.
         auto = auto_d_min(settings["n_particles"], get_action_dim(self.action_space)) * settings["particle_init_range"]
         self.d_min_ = auto if self.d_min == "auto" else float(self.d_min)
-        # A copy: the caller's dict stays as it was. The policy needs the first particle learning rate; train()
-        # follows the schedule from there.
+        # A copy, the caller's dict unchanged; train() follows the particle learning rate's schedule from its start.
         self.policy_kwargs = {
             **self.policy_kwargs,
             **settings,
             "ent_coef": self.initial_ent_coef,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
-        # SB3 allocates the whole replay buffer here, also for a model loaded without an env only to act (rl-zoo3's
-        # enjoy, a deployed controller): gigabytes for nothing. Such a model gets a one-slot stand-in, never handed
-        # out, and builds the buffer of buffer_size at its first use (replay_buffer).
+        # A model loaded without an env only to act (rl-zoo3's enjoy, a deployed controller) gets a one-slot stand-in
+        # for SB3's replay buffer, never handed out, and builds the real one at its first use (replay_buffer).
         deferred = self.env is None and self.replay_buffer is None
         buffer_size = self.buffer_size
         if deferred:
@@ -323,27 +303,28 @@ class SAP(OffPolicyAlgorithm):
         self._critic_params = list(self.critic.parameters())
         self._critic_target_params = list(self.critic_target.parameters())
         self._particle_diagnostics: dict[str, th.Tensor] = {}
-        self._setup_target_evaluation()
-        self._setup_ent_coef()
-        # Whatever loads the policy's weights (set_parameters, SAP.load, policy.load_state_dict), alpha and the
-        # evaluators' copies follow them.
-        self.policy.register_load_state_dict_post_hook(AfterPolicyLoad(self))
-
-    def _setup_target_evaluation(self) -> None:
-        """Resolve ``target_precision`` (once: a loaded model keeps its resolution) and build the soft target's evaluator."""
         if self.target_precision_ is None:
             self.target_precision_, reason = resolve_precision(self.target_precision, self.device, self.critic.relu_heads)
             if self.verbose >= 1:
                 resolved = f"the soft target runs in {self.target_precision_} ({reason})"
                 print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
         self.target_evaluator = ParticleQEvaluator(self.critic_target, self.target_precision_)
+        self._setup_ent_coef()
+        # Whatever loads the policy's weights (set_parameters, SAP.load, policy.load_state_dict), alpha and the
+        # evaluators' copies follow them.
+        self.policy.register_load_state_dict_post_hook(AfterPolicyLoad(self))
 
+    @th.no_grad()
     def _after_policy_load(self) -> None:
-        """New weights in the policy: log alpha goes on from the policy's (a fixed alpha stays), the evaluators re-copy."""
-        self._sync_ent_coef()
+        """New weights in the policy: a fixed alpha is put back, a learned one goes on from the policy's log alpha."""
+        if self.log_ent_coef is None:
+            self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
+            self.policy.log_ent_coef_tensor.fill_(math.log(self.initial_ent_coef))
+        else:
+            self.log_ent_coef.copy_(self.policy.log_ent_coef_tensor.view_as(self.log_ent_coef))
+            self._apply_log_ent_coef()
+            self._entropy_evaluator.sync()
         self.target_evaluator.sync()
-
-    # --- the replay buffer of a model loaded without an env ------------------------------------------------------
 
     @property
     def replay_buffer(self) -> ReplayBuffer | None:
@@ -379,8 +360,7 @@ class SAP(OffPolicyAlgorithm):
         self._replay_buffer_deferred = False
 
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        # The loaded buffer takes the stand-in's place: nothing is built first.
-        self._replay_buffer_deferred = False
+        self._replay_buffer_deferred = False  # the loaded buffer takes the stand-in's place
         super().load_replay_buffer(path, truncate_last_traj)
 
     # --- alpha ---------------------------------------------------------------------------------------------------
@@ -403,15 +383,14 @@ class SAP(OffPolicyAlgorithm):
         self.log_ent_coef = th.full((1,), math.log(self.initial_ent_coef), device=self.device).requires_grad_(True)
         self.ent_coef_optimizer = th.optim.Adam([self.log_ent_coef], lr=self.lr_schedule(1))
         self._ent_coef_bound_warned = False
-        # The acting policy's entropy, on the online critic: evaluated as fast as the target.
+        # The acting policy's entropy, on the online critic, evaluated as fast as the target.
         self._entropy_evaluator = ParticleQEvaluator(self.critic, self.target_precision_ or "float32")
 
     @th.no_grad()
     def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
         """
-        The mean entropy of the policy that acts, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a draw
-        of the online particles, on the states ``s`` of a batch: what ``ent_coef="auto"`` drives towards
-        ``target_entropy``, as SAC drives the entropy of its acting policy.
+        The mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a draw of
+        the online particles, over a batch of states: what ``ent_coef="auto"`` drives towards ``target_entropy``.
 
         :param observations: a batch of observations
         :return: the mean entropy, a scalar
@@ -424,11 +403,10 @@ class SAP(OffPolicyAlgorithm):
 
     def _ent_coef_step(self, entropy: th.Tensor, at_bound: list[th.Tensor]) -> th.Tensor:
         """
-        One step of SAC's temperature loss, ``log alpha * (H - target_entropy)``, with the softmax's exact entropy H:
-        alpha rises while the entropy is below its target, and falls while it is above.
+        One step of SAC's temperature loss, ``log alpha * (H - target_entropy)``, with the softmax's exact entropy H.
 
         :param entropy: the acting policy's mean entropy, a scalar without gradient
-        :param at_bound: whether the bounds stopped alpha is appended to it (a tensor: reading it would wait)
+        :param at_bound: gets whether the bounds stopped alpha (a tensor: reading it would wait on the device)
         :return: the loss
         """
         assert self.log_ent_coef is not None and self.ent_coef_optimizer is not None, "only ent_coef='auto' learns alpha"
@@ -445,7 +423,7 @@ class SAP(OffPolicyAlgorithm):
         """
         Clamp log alpha into ``ENT_COEF_BOUNDS`` and copy it and alpha into the policy, which acts and saves with them.
 
-        :return: whether the clamp moved log alpha (a bool tensor: reading it would wait on the device)
+        :return: whether the clamp moved log alpha (a bool tensor)
         """
         assert self.log_ent_coef is not None, "only ent_coef='auto' learns log alpha"
         low, high = ENT_COEF_BOUNDS
@@ -456,26 +434,12 @@ class SAP(OffPolicyAlgorithm):
         self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
         return moved
 
-    @th.no_grad()
-    def _sync_ent_coef(self) -> None:
-        """After new weights: a fixed alpha is put back in the policy; a learned one goes on from the policy's log alpha."""
-        if self.log_ent_coef is None:
-            self.policy.ent_coef_tensor.fill_(self.initial_ent_coef)
-            self.policy.log_ent_coef_tensor.fill_(math.log(self.initial_ent_coef))
-            return
-        self.log_ent_coef.copy_(self.policy.log_ent_coef_tensor.view_as(self.log_ent_coef))
-        self._apply_log_ent_coef()
-        self._entropy_evaluator.sync()
-
     # --- acting and collecting -----------------------------------------------------------------------------------
 
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
-        """
-        Until ``warmup_steps``, act by a uniformly picked particle's Gaussian, as the authors' warm-up does; from there
-        on by the softmax policy, also before ``learning_starts`` when the warm-up is shorter.
-        """
+        """Until ``warmup_steps``, act by a uniformly picked particle's Gaussian; from there on by the softmax policy."""
         warmup_steps = learning_starts if self.warmup_steps is None else self.warmup_steps
         if self.num_timesteps >= warmup_steps:
             return super()._sample_action(0, action_noise, n_envs)
@@ -580,7 +544,7 @@ class SAP(OffPolicyAlgorithm):
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)`` for one draw
-        of the target particles, shared by the batch. With several critics, Q_target is their minimum.
+        of the target particles, shared by the batch; with several critics, Q_target is their minimum.
 
         :param rewards: rewards, shape ``(B, 1)``
         :param dones: episode-end flags (terminations only), shape ``(B, 1)``
@@ -595,21 +559,16 @@ class SAP(OffPolicyAlgorithm):
         next_values = soft_value(next_q_values, self.policy.ent_coef_tensor).unsqueeze(-1)
         return rewards + (1 - dones) * discounts * next_values, next_q_values
 
-    def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> th.Tensor:
+    def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
         """
         What the particle step ascends. ``"weighted"``: ``sum_s sum_i stopgrad(pi(a_i|s)) Q(s, a_i)`` with
         ``a_i = clip(mu_i + sigma_i eps_i)``, whose gradients are eq. 7 (means) and eq. 8 (stds), summed over the
-        batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``, the plain gradient of Q. The critic is
-        held fixed: only the particles get gradients.
+        batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``. Only the particles get gradients.
 
         :param observations: a batch of observations
         :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
-        :return: the objective, a scalar
+        :return: the objective, a scalar, and the mean entropy of the policy weights it used (a free diagnostic)
         """
-        return self._particle_objective(observations, noise)[0]
-
-    def _particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
-        """:return: ``particle_objective``, and the entropy of the policy weights it used (a free diagnostic)"""
         with th.no_grad():
             features = self.critic.extract_features(observations, self.critic.features_extractor)
         actions, _ = self.particles.sample(noise=noise)
@@ -623,9 +582,9 @@ class SAP(OffPolicyAlgorithm):
 
     def _update_particles(self, observations: PyTorchObs) -> None:
         """
-        One particle step (section IV-B): a gradient step on ``particle_objective``, then the std clip, the
-        projection of the means, the resampling of crowded particles and the target particle update. With
-        ``particle_update="none"`` (fixed particles) only the diagnostics are taken.
+        One particle step (section IV-B): a gradient step on ``particle_objective``, the std clip, the projection of
+        the means, the resampling of crowded particles and the target particle update. Fixed particles
+        (``particle_update="none"``) only take the diagnostics.
         """
         if self.particle_update == "none":
             n_resampled = th.zeros((), dtype=th.long, device=self.device)
@@ -633,7 +592,7 @@ class SAP(OffPolicyAlgorithm):
             return
         diagnostics: dict[str, th.Tensor] = {}
         self.particles.optimizer.zero_grad()
-        objective, diagnostics["policy_entropy"] = self._particle_objective(observations)
+        objective, diagnostics["policy_entropy"] = self.particle_objective(observations)
         # Only the particles need gradients: the critic's weight gradients would be wasted work.
         (-objective).backward(inputs=list(self.particles.parameters()))
         self.particles.optimizer.step()
@@ -661,7 +620,18 @@ class SAP(OffPolicyAlgorithm):
         if entropies:
             self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
         if at_bound:
-            self._record_bounds(at_bound, entropies)
+            fraction = th.stack(at_bound).float().mean().item()
+            self.logger.record("train/ent_coef_at_bound", fraction)
+            if fraction > 0 and not self._ent_coef_bound_warned:
+                self._ent_coef_bound_warned = True
+                entropy = th.stack(entropies).mean().item()
+                warnings.warn(
+                    f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The policy's "
+                    f"entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): this "
+                    "happens when several particles give the same action (d_min=0, resampling='none', or means "
+                    "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
+                    RuntimeWarning,
+                )
         if critic_losses:
             stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
             self.logger.record("train/critic_loss", stats[0].item())
@@ -670,7 +640,7 @@ class SAP(OffPolicyAlgorithm):
         if self._particle_diagnostics:
             diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
             if not entropies and "policy_entropy" in diagnostics:
-                # With a fixed alpha, the particle step's own softmax is the acting policy's entropy, for free.
+                # With a fixed alpha, the particle step's own softmax gives the acting policy's entropy, for free.
                 self.logger.record("train/policy_entropy", diagnostics["policy_entropy"])
             self.logger.record("train/particle_mean_distance", diagnostics["mean_distance"])
             self.logger.record("train/particle_close_pairs", diagnostics["close_pairs"])
@@ -678,21 +648,6 @@ class SAP(OffPolicyAlgorithm):
             self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
             self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
             self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
-
-    def _record_bounds(self, at_bound: list[th.Tensor], entropies: list[th.Tensor]) -> None:
-        """Log how often the bounds held a learned alpha in this call, and warn once when they did."""
-        fraction = th.stack(at_bound).float().mean().item()
-        self.logger.record("train/ent_coef_at_bound", fraction)
-        if fraction > 0 and not self._ent_coef_bound_warned:
-            self._ent_coef_bound_warned = True
-            entropy = th.stack(entropies).mean().item()
-            warnings.warn(
-                f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The "
-                f"policy's entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): "
-                "this happens when several particles give the same action (d_min=0, resampling='none', or means "
-                "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
-                RuntimeWarning,
-            )
 
     # --- saving and loading --------------------------------------------------------------------------------------
 
@@ -703,10 +658,10 @@ class SAP(OffPolicyAlgorithm):
         device: th.device | str = "auto",
     ) -> None:
         """
-        SB3's ``set_parameters`` (also the path of ``SAP.load``). The policy's buffers carry alpha and log alpha:
-        with ``ent_coef="auto"`` learning goes on from the alpha that came in; with a fixed ``ent_coef`` that value
-        stays. The state of alpha's optimizer is taken where the parameters have one and ``ent_coef="auto"`` uses
-        one, so a model saved with a fixed alpha loads with ``ent_coef="auto"`` and back.
+        SB3's ``set_parameters`` (also the path of ``SAP.load``). alpha and log alpha travel in the policy's buffers:
+        with ``ent_coef="auto"`` learning goes on from the alpha that came in, a fixed ``ent_coef`` stays. The state of
+        alpha's optimizer is taken where both sides have one, so a model saved with a fixed alpha loads with
+        ``ent_coef="auto"`` and back.
         """
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
@@ -716,7 +671,6 @@ class SAP(OffPolicyAlgorithm):
             params.pop("ent_coef_optimizer", None)
         elif "ent_coef_optimizer" not in params:
             params["ent_coef_optimizer"] = self.ent_coef_optimizer.state_dict()
-        # Loading the policy's weights brings alpha and the evaluators along (_after_policy_load).
         super().set_parameters(params, exact_match=exact_match, device=device)
 
     def save(
@@ -748,11 +702,10 @@ class SAP(OffPolicyAlgorithm):
         )
 
     def _excluded_save_params(self) -> list[str]:
-        # Aliases and state that _setup_model derives again on load.
+        # What _setup_model derives again on load; log alpha travels in the policy's buffers.
         derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
         derived += ["_critic_params", "_critic_target_params", "_particle_diagnostics", "target_evaluator"]
         derived += ["_entropy_evaluator", "_replay_buffer", "_replay_buffer_deferred", "d_min_"]
-        # Parsed from ent_coef at set-up; log alpha travels in the policy's buffers, which are saved.
         derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
         return [*super()._excluded_save_params(), *derived]
 
