@@ -1,13 +1,10 @@
 """
-SAP's fast paths. Each computes what a reference in the other modules computes, and a test ties the two
-(``tests/test_fast_paths.py``, ``tests/test_precision.py``):
+SAP's fast paths, each tied by a test to the reference it computes:
 
-- :class:`ParticleQEvaluator`: ``ParticleCritic.q_particles`` without autograd, in float32 into buffers kept between
-  calls, or with its hidden products in bfloat16 where the hardware multiplies them fast (``target_precision``). This
-  is where SAP spends its time: the soft target pushes B x N (state, particle) rows through the target critic at
-  every gradient step.
+- :class:`ParticleQEvaluator`: ``ParticleCritic.q_particles`` without autograd, where SAP spends its time (the soft
+  target's B x N rows at every gradient step), in float32 into buffers kept between calls, or in bfloat16.
 - :class:`CriticArrays`, :class:`NumpyMeanQ`, :func:`refine_action`: acting on one state in numpy, where a torch
-  operation's fixed cost is most of the time of the small products (``refinement.refine_actions`` is the reference).
+  operation's fixed cost is most of the time (``refinement.refine_actions`` is the reference).
 """
 
 import math
@@ -25,11 +22,11 @@ if TYPE_CHECKING:
     from sb3_sap.sap.policies import ParticleCritic
 
 TARGET_PRECISIONS = ("auto", "float32", "bfloat16")
-# The bfloat16 path walks the B x N rows in blocks of whole states, about this many bytes of float32 first-layer
-# activations each, so that the memory-bound passes (add, ReLU, cast) stay in a core's L2 cache.
+# The bfloat16 path walks the B x N rows in blocks of about this many bytes of float32 activations, so that the
+# memory-bound passes (add, ReLU, cast) stay in a core's L2 cache.
 BLOCK_BYTES = 1 << 20
-# numpy's own BLAS multiplies one row by a weight matrix of up to this many entries in the calling thread. From two
-# rows on, or on larger matrices, OpenBLAS may start threads of its own, which torch's thread setting does not bound.
+# numpy's BLAS multiplies one row by a weight matrix of up to this many entries in the calling thread; beyond, or from
+# two rows on, OpenBLAS may start threads of its own, which torch's thread setting does not bound.
 MAX_WEIGHT_SIZE = 1 << 18
 
 Array = NDArray[np.float32]
@@ -40,11 +37,8 @@ def per_state(action_part: th.Tensor) -> th.Tensor:
     return action_part if action_part.dim() == 3 else action_part.unsqueeze(0)
 
 
-# --- the soft target's evaluation ------------------------------------------------------------------------------
-
-
 def fused_linear_relu_available(device: th.device) -> bool:
-    """:return: whether oneDNN's linear with a ReLU post-op (what torch.compile itself emits on the CPU) runs here"""
+    """:return: whether oneDNN's linear with a ReLU post-op (what torch.compile emits on the CPU) runs here"""
     return (
         device.type == "cpu"
         and th.backends.mkldnn.is_available()
@@ -55,12 +49,8 @@ def fused_linear_relu_available(device: th.device) -> bool:
 
 def fast_bfloat16(device: th.device) -> tuple[bool, str]:
     """
-    Whether this device multiplies bfloat16 matrices much faster than float32 ones: a CPU with AMX tiles (Intel
-    Sapphire Rapids and later), where oneDNN's bfloat16 products run on them, or a CUDA device with bfloat16. AVX-512
-    BF16 alone only converts and dot-products pairs, so it stays float32.
-
-    :param device: the device the critic lives on
-    :return: the answer, and the reason in words (shown at ``verbose=1``)
+    :return: whether ``device`` multiplies bfloat16 matrices much faster than float32 ones (a CPU with AMX tiles, a
+        CUDA device with bfloat16; AVX-512 BF16 alone is not enough), and the reason in words
     """
     if device.type == "cuda":
         name = th.cuda.get_device_name(device)
@@ -73,13 +63,8 @@ def fast_bfloat16(device: th.device) -> tuple[bool, str]:
 
 def resolve_precision(precision: str, device: th.device, relu_critic: bool = True) -> tuple[str, str]:
     """
-    Turn ``target_precision`` into the precision that runs: ``"auto"`` picks ``"bfloat16"`` where
-    :func:`fast_bfloat16` says it pays off and the critic is a ReLU network, ``"float32"`` elsewhere.
-
-    :param precision: ``"auto"``, ``"float32"`` or ``"bfloat16"``
-    :param device: the device the critic lives on
-    :param relu_critic: whether the critic's activation is ReLU, the only one the bfloat16 path computes
-    :return: the resolved precision, and why
+    :return: the precision that ``target_precision`` runs in, and why: ``"auto"`` is ``"bfloat16"`` where
+        :func:`fast_bfloat16` says it pays off and the critic is ReLU (``relu_critic``), ``"float32"`` elsewhere
     """
     if precision != "auto":
         return precision, "set explicitly"
@@ -91,18 +76,15 @@ def resolve_precision(precision: str, device: th.device, relu_critic: bool = Tru
 
 class ParticleQEvaluator:
     """
-    ``critic.q_particles(features, particles)`` without autograd, the same function computed faster.
+    ``critic.q_particles(features, particles)`` without autograd, the float32 ``(n_critics, B, N)`` Q-values.
 
-    - ``"float32"``: the reference's kernels in the reference's order, bit for bit, but each B x N activation goes
-      into a buffer kept between calls. On the CPU a fresh tensor of that size costs as much as the product that
-      fills it (its pages are faulted in every time).
-    - ``"bfloat16"``: the hidden products run on a bfloat16 copy of the weights (several times faster on CPUs with
-      AMX and on GPUs; Q within about 0.1% of the exact value). The first layer's two small parts are added and
-      rectified in float32 and only then cast; the last layer (to one Q-value) runs in float32, since a bfloat16
-      output would round Q itself to 8 significant bits. The copy is refreshed by :meth:`sync`.
+    - ``"float32"``: the reference's kernels in its order, bit for bit, each B x N activation in a buffer kept between
+      calls (on the CPU a fresh tensor of that size costs as much as the product that fills it).
+    - ``"bfloat16"``: the hidden products on a bfloat16 copy of the weights, refreshed by :meth:`sync` (Q within about
+      0.1%). The first layer is added and rectified in float32 before the cast, and the last layer runs in float32:
+      a bfloat16 output would round Q itself to 8 significant bits.
 
-    :param critic: the critic to evaluate
-    :param precision: ``"float32"`` or ``"bfloat16"`` (already resolved, see :func:`resolve_precision`)
+    :param precision: ``"float32"`` or ``"bfloat16"`` (see :func:`resolve_precision`)
     """
 
     def __init__(self, critic: "ParticleCritic", precision: str = "float32") -> None:
@@ -117,24 +99,18 @@ class ParticleQEvaluator:
         self._sources: list[th.Tensor] = []
         self._copies: list[th.Tensor] = []
         self._hidden_bf16: list[list[tuple[th.Tensor, th.Tensor]]] = []
-        self._fused = False
-        if precision == "bfloat16":
-            self._setup_bfloat16()
-
-    def _setup_bfloat16(self) -> None:
-        self._fused = fused_linear_relu_available(self.critic.device)
-        if not self.critic.relu_heads:
+        self._fused = precision == "bfloat16" and fused_linear_relu_available(critic.device)
+        if precision == "bfloat16" and not critic.relu_heads:
             raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
-        for modules in self._heads:
-            layers = []
-            # The middle Linears of ReLU, Linear, ReLU, ..., Linear(-> 1), each followed by a ReLU.
-            for module in modules[1:-1]:
-                if isinstance(module, nn.Linear):
-                    weight, bias = module.weight.detach().to(th.bfloat16), module.bias.detach().to(th.bfloat16)
-                    self._sources += [module.weight, module.bias]
+        if precision == "bfloat16":
+            for modules in self._heads:
+                # The middle Linears of ReLU, Linear, ReLU, ..., Linear(-> 1), each followed by a ReLU.
+                linears = [module for module in modules[1:-1] if isinstance(module, nn.Linear)]
+                layers = [(linear.weight.detach().to(th.bfloat16), linear.bias.detach().to(th.bfloat16)) for linear in linears]
+                for linear, (weight, bias) in zip(linears, layers, strict=True):
+                    self._sources += [linear.weight, linear.bias]
                     self._copies += [weight, bias]
-                    layers.append((weight, bias))
-            self._hidden_bf16.append(layers)
+                self._hidden_bf16.append(layers)
 
     @th.no_grad()
     def sync(self) -> None:
@@ -144,11 +120,7 @@ class ParticleQEvaluator:
 
     @th.no_grad()
     def __call__(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """
-        :param features: extracted features, shape ``(B, F)``, float32
-        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``, float32
-        :return: float32 Q-values of shape ``(n_critics, B, N)``, a new tensor
-        """
+        """Q-values as ``ParticleCritic.q_particles`` computes them, in a new tensor."""
         if self.precision == "float32":
             return self._float32(features, particles)
         return self._bfloat16(features, particles)
@@ -205,7 +177,7 @@ class ParticleQEvaluator:
         return q_values
 
     def _first_layer(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
-        """ReLU of the broadcast sum in float32, block by block of whole states, each cast to bfloat16 as it is made."""
+        """ReLU of the broadcast sum in float32, in blocks of whole states, each cast to bfloat16 as it is made."""
         action_part = per_state(action_part)
         n_states, n_particles, width = state_part.shape[0], action_part.shape[1], state_part.shape[1]
         output = self._workspace("first_bf16", (n_states, n_particles, width), th.bfloat16, state_part.device)
@@ -219,7 +191,7 @@ class ParticleQEvaluator:
         return output.view(n_states * n_particles, width)
 
     def _last_layer(self, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
-        """The single-output layer in float32: each block of bfloat16 rows cast into a small buffer, then multiplied."""
+        """The single-output layer in float32, on blocks of the bfloat16 rows cast into a small buffer."""
         n_rows, width = hidden.shape
         output = hidden.new_empty((n_rows, 1), dtype=weight.dtype)
         step = max(1, BLOCK_BYTES // (4 * width))
@@ -231,9 +203,6 @@ class ParticleQEvaluator:
         return output
 
 
-# --- acting on one state, in numpy -----------------------------------------------------------------------------
-
-
 def array(tensor: th.Tensor) -> Array:
     """:return: a numpy view of a CPU tensor's memory"""
     return tensor.detach().numpy()
@@ -241,17 +210,13 @@ def array(tensor: th.Tensor) -> Array:
 
 class CriticArrays:
     """
-    Numpy views of a ReLU critic's weights. They share the weights' memory, so an optimizer's in-place steps show in
-    them; they are made again only when a parameter's storage changes (a move, a change of dtype, or a parameter
-    replaced, as ``load_state_dict(..., assign=True)`` replaces them).
-
-    :param critic: the critic
+    Numpy views of a ReLU critic's weights, which show the optimizer's in-place steps. They are made again when a
+    parameter's storage changes (a move, a dtype, or ``load_state_dict(..., assign=True)``, which replaces them).
     """
 
     def __init__(self, critic: "ParticleCritic") -> None:
         self.critic = critic
-        # Where each parameter lives (found at the first refresh), read again at each refresh: a module's parameter
-        # may be replaced by another.
+        # Where each parameter lives, found at the first refresh: a module's parameter may be replaced by another.
         self._slots: list[tuple[nn.Module, str]] | None = None
         self._storage: list[int] = []
         self._in_numpy = False
@@ -264,11 +229,8 @@ class CriticArrays:
         self.__init__(state["critic"])  # type: ignore[misc]  # the state is the critic alone
 
     def applies(self, rows: th.Tensor) -> bool:
-        """
-        :param rows: what is to be evaluated: the state's features, or the action to refine
-        :return: whether the numpy path takes it: one row, a ReLU critic, float32 on a CPU, and weight matrices that
-            numpy multiplies in the calling thread
-        """
+        """:return: whether the numpy path takes these rows (the state's features, or the action to refine): one row,
+        a ReLU critic, float32 on a CPU, and weight matrices that numpy multiplies in the calling thread"""
         return (
             rows.shape[0] == 1
             and rows.device.type == "cpu"
@@ -278,11 +240,7 @@ class CriticArrays:
         )
 
     def _refresh(self) -> bool:
-        """
-        Make the views again where a parameter's storage changed (dtype, device and size change only with it).
-
-        :return: whether every parameter is a float32 CPU tensor small enough for numpy's calling thread
-        """
+        """Make the views again where a parameter's storage changed. :return: whether numpy takes the weights"""
         if self._slots is None:
             self._slots = [
                 (module, name)
@@ -314,10 +272,8 @@ class CriticArrays:
 
 class NumpyMeanQ:
     """
-    Q averaged over the critics, and its gradient in the action, for one state: what
-    ``ParticleCritic.mean_q_and_gradient`` computes for one row. Its activations are vectors, the critics' units side
-    by side, so that the action part of all of them is one product; the deeper layers are multiplied critic by
-    critic, each into its slice of one buffer.
+    ``ParticleCritic.mean_q_and_gradient`` for one state. Its activations are vectors of the critics' units side by
+    side, so that the action part of all of them is one product; deeper layers are multiplied critic by critic.
 
     :param weights: the critic's weights, their views current (:meth:`CriticArrays.applies` refreshes them)
     :param features: extracted features of the state, shape ``(1, F)``
@@ -328,10 +284,9 @@ class NumpyMeanQ:
             raise ValueError(f"NumpyMeanQ evaluates one state, got features of shape {tuple(features.shape)}")
         self.n_critics = len(weights.state_layers)
         state = array(features)[0]
-        # (C H1,): each critic's state part, and (C H1, D): the action weights of all critics.
+        # (C H1,) and (C H1, D): the state parts and the action weights of all critics.
         self.state_part = np.concatenate([np.dot(weight, state) + bias for weight, bias in weights.state_layers])
         self.action_weight = np.concatenate(weights.action_weights)
-        # Per layer: the critics' weights (each (out, in)) and their biases side by side.
         self.hidden = [
             ([weight for weight, _ in layer], np.concatenate([bias for _, bias in layer])) for layer in weights.hidden
         ]
@@ -352,10 +307,7 @@ class NumpyMeanQ:
         return output
 
     def forward(self, action: Array) -> tuple[float, list[Array]]:
-        """
-        :param action: the action, shape ``(D,)``
-        :return: ``Q`` and the activations of every hidden layer, which :meth:`gradient` takes
-        """
+        """:return: ``Q`` at an action ``(D,)``, and the activations of every hidden layer, for :meth:`gradient`"""
         hidden = np.dot(self.action_weight, action)
         hidden += self.state_part
         np.maximum(hidden, 0, out=hidden)
@@ -368,10 +320,7 @@ class NumpyMeanQ:
         return float(np.dot(hidden, self.last_weight) + self.last_bias), activations
 
     def gradient(self, activations: list[Array]) -> Array:
-        """
-        :param activations: what :meth:`forward` returned for an action
-        :return: ``dQ/da (D,)`` at that action
-        """
+        """:return: ``dQ/da (D,)`` at the action whose activations :meth:`forward` returned"""
         # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
         back = self.last_weight * (activations[-1] > 0)
         for (weights, _), activation in zip(reversed(self.hidden), reversed(activations[:-1]), strict=True):
@@ -380,25 +329,15 @@ class NumpyMeanQ:
         return np.dot(back, self.action_weight)
 
     def values(self, actions: Array) -> Array:
-        """
-        :param actions: actions, shape ``(N, D)``
-        :return: ``Q`` at each, shape ``(N,)``: a forward pass per row, so that every product stays a matrix-vector
-            one (numpy's BLAS may start threads of its own for a product of several rows, even a small one)
-        """
+        """:return: ``Q`` at each of the actions ``(N, D)``, a forward pass per row (see ``MAX_WEIGHT_SIZE``)"""
         return np.array([self.forward(action)[0] for action in actions], dtype=np.float32)
 
 
 def refine_action(mean_q: NumpyMeanQ, action: Array, n_steps: int, step_size: float) -> Array:
     """
-    ``refinement.refine_actions`` for one state, in numpy. With one row, whether a step is taken is a Python
-    comparison, not a masked update, and the backward pass runs only where it is used: a rejected candidate's
-    gradient never is (the next step leaves from the same action, along the same gradient), nor is the last one's.
-
-    :param mean_q: Q of the state
-    :param action: the starting action, shape ``(D,)``
-    :param n_steps: number of steps (0: a copy of the action)
-    :param step_size: length of the first step, in the scaled action space
-    :return: the refined action, a new array of shape ``(D,)``
+    ``refinement.refine_actions`` for one state, in numpy: the starting ``action`` ``(D,)`` refined, in a new array.
+    Whether a step is taken is a Python comparison, and the backward pass runs only where its gradient is used (not
+    at a rejected candidate, which the next step leaves from the same action, nor at the last one).
     """
     current = action.copy()
     if n_steps == 0:
