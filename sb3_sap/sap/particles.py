@@ -6,29 +6,22 @@ import torch as th
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
-# Constants of the authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and how many
-# uniform candidates are offered for each particle that is re-drawn.
+# The authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and uniform candidates per re-drawn particle.
 DPP_BANDWIDTH = 0.1
 DPP_JITTER = 0.01
 DPP_CANDIDATES_PER_PARTICLE = 10
 # A projected mean lies on the surface up to rounding: this much below the bound still counts as on it.
 ON_BOUND_TOLERANCE = 1e-5
-# d_min="auto" keeps this expected number of other means within d_min of a mean, for N means drawn uniformly in
-# [-1, 1]^D: the number that d_min = 0.95 gives for N = 8 in 6 dimensions, the value tuned on HalfCheetah-v4.
+# d_min="auto" keeps this expected number of other means within d_min of a mean drawn uniformly in [-1, 1]^D: the
+# number that d_min = 0.95 gives for N = 8 in 6 dimensions, the value tuned on HalfCheetah-v4.
 AUTO_D_MIN_NEIGHBOURS = 7 * math.pi**3 / 6 * 0.95**6 / 2**6
 
 
 def auto_d_min(n_particles: int, action_dim: int, neighbours: float = AUTO_D_MIN_NEIGHBOURS) -> float:
     """
-    A crowding distance that follows N and the dimension D: the radius ``d`` at which, for N means drawn uniformly
-    in ``[-1, 1]^D``, a mean has on average ``neighbours`` other means closer than ``d`` (the box's edges aside),
-    ``(N - 1) * V_D(d) / 2^D = neighbours`` with ``V_D(d) = pi^(D/2) d^D / Gamma(D/2 + 1)``, the volume of a ball.
-    Fewer particles or more dimensions leave each mean more room, and a larger ``d``.
-
-    :param n_particles: the number of particles N
-    :param action_dim: the action dimension D
-    :param neighbours: the expected number of close means at a uniform draw
-    :return: d_min (0 for a single particle, which has no pair)
+    :return: the radius ``d`` within which, for N means drawn uniformly in ``[-1, 1]^D``, a mean has on average
+        ``neighbours`` others (the box's edges aside): ``(N - 1) * V_D(d) / 2^D = neighbours``, with ``V_D`` the volume
+        of a ball; 0 for a single particle, which has no pair
     """
     if n_particles < 2:
         return 0.0
@@ -37,14 +30,8 @@ def auto_d_min(n_particles: int, action_dim: int, neighbours: float = AUTO_D_MIN
 
 
 def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:
-    """
-    Bring means back inside ``[-bound, bound]^D`` as in section IV-C of the paper: a mean whose
-    infinity norm exceeds the bound is rescaled along its own direction, unlike a clip.
-
-    :param means: particle means, shape ``(N, D)``
-    :param bound: the action bound ``l_a`` (1 in SB3's scaled action space)
-    :return: the projected means
-    """
+    """:return: the means ``(N, D)`` brought back inside ``[-bound, bound]^D`` as in section IV-C: a mean whose
+    infinity norm exceeds the bound is rescaled along its own direction, unlike a clip"""
     inf_norm = means.abs().amax(dim=-1, keepdim=True)
     # A zero row gives an infinite ratio, which the clamp turns back into 1.
     return means * th.clamp(bound / inf_norm, max=1.0)
@@ -52,14 +39,12 @@ def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:
 
 def sequential_resample(means: th.Tensor, candidates: th.Tensor, d_min: float) -> tuple[th.Tensor, th.Tensor]:
     """
-    Eq. 9 with the authors' sweep: particles are visited in order, and a particle closer than
-    ``d_min`` (Euclidean, as the paper states) to any other particle of the current set is replaced
-    by its candidate. A replaced particle is compared at its new place afterwards, so of a close pair
-    only one is moved.
+    Eq. 9 with the authors' sweep: visited in order, a particle closer than ``d_min`` (Euclidean, as the paper states)
+    to any other of the current set is replaced by its candidate, and compared at its new place afterwards, so of a
+    close pair only one is moved.
 
     :param means: particle means, shape ``(N, D)``
     :param candidates: one fresh mean per particle, shape ``(N, D)``
-    :param d_min: the minimum distance between two means
     :return: the new means and the boolean mask of the resampled particles
     """
     means = means.clone()
@@ -77,14 +62,8 @@ def sequential_resample(means: th.Tensor, candidates: th.Tensor, d_min: float) -
 
 
 def crowded_mask(means: th.Tensor, d_min: float) -> th.Tensor:
-    """
-    Which particles to drop before a DPP re-draw: visited in order, a particle is dropped when it is
-    closer than ``d_min`` to another particle that is still kept.
-
-    :param means: particle means, shape ``(N, D)``
-    :param d_min: the minimum distance between two means
-    :return: boolean mask of the dropped particles
-    """
+    """:return: the mask of the particles ``(N, D)`` that a DPP re-draw drops: visited in order, those closer than
+    ``d_min`` to another particle that is still kept"""
     close = th.cdist(means, means).lt(d_min)
     close.fill_diagonal_(False)
     dropped = th.zeros(means.shape[0], dtype=th.bool, device=means.device)
@@ -100,15 +79,11 @@ def rbf_kernel(x: th.Tensor, y: th.Tensor, bandwidth: float) -> th.Tensor:
 
 def dpp_select(kept: th.Tensor, candidates: th.Tensor, k: int, bandwidth: float = DPP_BANDWIDTH) -> th.Tensor:
     """
-    Greedy DPP: pick ``k`` candidates one at a time, each maximising the determinant of the RBF
-    kernel matrix (with ``DPP_JITTER`` on its diagonal) of the kept means and those picked so far.
-    By the Schur complement, ``det([[K, b], [b^T, c]]) = det(K) (c - b^T K^-1 b)``, so the best
-    candidate is the one with the largest ``c - b^T K^-1 b``, and no determinant is formed.
+    Greedy DPP: pick ``k`` of the candidates ``(C, D)`` one at a time, each maximising the determinant of the RBF
+    kernel matrix (``DPP_JITTER`` on its diagonal) of the ``kept`` means ``(M, D)`` and those picked so far. By the Schur
+    complement, ``det([[K, b], [b^T, c]]) = det(K) (c - b^T K^-1 b)``: the best candidate has the largest
+    ``c - b^T K^-1 b``, and no determinant is formed.
 
-    :param kept: the means that stay, shape ``(M, D)``
-    :param candidates: uniform candidate means, shape ``(C, D)`` with ``C >= k``
-    :param k: how many to pick
-    :param bandwidth: RBF bandwidth
     :return: the indices of the picked candidates, in the order they were picked
     """
     chosen = kept
@@ -132,14 +107,9 @@ def dpp_select(kept: th.Tensor, candidates: th.Tensor, k: int, bandwidth: float 
 
 class ActionParticles(nn.Module):
     """
-    A set of N Gaussian action particles in SB3's scaled action space ``[-1, 1]^D``, with the target
-    copies that the authors' code keeps for the soft Bellman target.
-
-    :param n_particles: number of particles N (the paper's N_A)
-    :param action_dim: action dimension D
-    :param sigma_max: upper bound of every standard deviation; stds start uniform in ``[0, sigma_max]``
-    :param init_range: means start, and are re-drawn, uniform in ``[-init_range, init_range]^D`` (paper: 1, the
-        whole box)
+    N Gaussian action particles in SB3's scaled action space ``[-1, 1]^D``, with the target copies that the authors'
+    code keeps for the soft Bellman target. Means start uniform in ``[-init_range, init_range]^D``, stds in
+    ``[0, sigma_max]`` (see :class:`~sb3_sap.ActionParticlePolicy`).
     """
 
     optimizer: th.optim.Optimizer
@@ -161,9 +131,8 @@ class ActionParticles(nn.Module):
         self, target: bool = False, noise: th.Tensor | None = None, n_sets: int | None = None
     ) -> tuple[th.Tensor, th.Tensor]:
         """
-        Draw one action per particle, ``clip(mu_i + sigma_i * eps_i, -1, 1)``. One draw of eps serves
-        a whole minibatch, as in the authors' code, unless ``n_sets`` asks for independent draws (one set
-        per state, as acting on a batch of states needs). The clip stops the gradient where it is active.
+        Draw one action per particle, ``clip(mu_i + sigma_i * eps_i, -1, 1)``; the clip stops the gradient where it is
+        active. One draw serves a whole minibatch, as in the authors' code, unless ``n_sets`` asks for independent ones.
 
         :param target: sample the target particles instead of the online ones
         :param noise: eps to use, shape ``(N, D)`` or ``(n_sets, N, D)``; drawn from N(0, I) when None
@@ -177,12 +146,7 @@ class ActionParticles(nn.Module):
         return th.clamp(means + stds * noise, -1.0, 1.0), noise
 
     def sample_random_particle(self, n_actions: int) -> th.Tensor:
-        """
-        The authors' warm-up exploration: for each action, pick a particle uniformly and sample its Gaussian.
-
-        :param n_actions: how many independent actions to draw
-        :return: actions of shape ``(n_actions, D)``
-        """
+        """:return: ``(n_actions, D)`` actions of the authors' warm-up: each a uniformly picked particle's sample"""
         with th.no_grad():
             index = th.randint(self.n_particles, (n_actions,), device=self.means.device)
             noise = th.randn(n_actions, self.action_dim, device=self.means.device)
@@ -197,11 +161,9 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def resample_(self, mode: str, d_min: float) -> th.Tensor:
         """
-        Replace crowded particles (eq. 9). New means are uniform in ``[-init_range, init_range]^D``, new stds uniform in
-        ``[0, sigma_max]``, and each resampled particle overwrites its target copy.
+        Replace crowded particles (eq. 9) by ``mode`` (SAP's ``resampling``), drawn as at the start; each resampled
+        particle overwrites its target copy.
 
-        :param mode: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw) or ``"none"``
-        :param d_min: the minimum distance between two means
         :return: the number of resampled particles, as a tensor (reading it would wait on the device)
         """
         if mode == "none":
@@ -236,15 +198,10 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def diagnostics(self, d_min: float) -> dict[str, th.Tensor]:
         """
-        The two panels of the paper's Fig. 1, the mean std, and where the means sit in the box, as tensors.
-
-        :param d_min: the distance under which two means count as a close pair
-        :return: ``mean_distance`` (mean Euclidean distance over pairs of distinct particles),
-            ``close_pairs`` (number of unordered pairs closer than ``d_min``), ``sigma_mean``,
-            ``on_bound`` (the fraction of means on the box's surface, ``|mu_i|_inf = 1``: Adam's steps have
-            the size of the learning rate even where the gradient of Q is noise, and the projection keeps a
-            mean that walked out on the surface) and ``mean_rms`` (the root mean square of the mean
-            coordinates, what a task's control cost sees)
+        :return: as tensors, the two panels of the paper's Fig. 1, ``mean_distance`` (over pairs of distinct particles)
+            and ``close_pairs`` (closer than ``d_min``); ``sigma_mean``; ``on_bound``, the fraction of means on the
+            box's surface (where the projection keeps a mean that Adam's steps walked out through noise); and
+            ``mean_rms``, the root mean square of the mean coordinates, what a task's control cost sees
         """
         distances = th.cdist(self.means, self.means)
         n_pairs = max(self.n_particles * (self.n_particles - 1), 1)

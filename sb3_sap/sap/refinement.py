@@ -1,9 +1,8 @@
 """Per-state refinement of the chosen particle by gradient ascent on Q: a mechanism beyond the paper.
 
-The particles are shared by all states, so SAP's deterministic action is one of N fixed points of the action box,
-whatever the state. Refinement makes it per-state and continuous: from the particle the policy picked, a few
-normalised gradient steps on ``Q(s, .)``, each kept only where Q rises, and halved where it does not. It changes
-how SAP acts, not what it learns: the soft target and the particle step stay the paper's.
+The particles are shared by all states, so SAP's deterministic action is one of N fixed points, whatever the state.
+Refinement makes it per-state: a few normalised gradient steps on ``Q(s, .)`` from the chosen particle. It changes how
+SAP acts, not what it learns.
 """
 
 from collections.abc import Callable
@@ -18,10 +17,7 @@ QAndGradient = Callable[[th.Tensor], tuple[th.Tensor, th.Tensor]]
 
 
 def autograd_q_and_gradient(q_function: Callable[[th.Tensor], th.Tensor]) -> QAndGradient:
-    """
-    :param q_function: Q of a batch of states at one action each, ``(B, D) -> (B,)``, differentiable in the action
-    :return: the function and its gradient, by autograd
-    """
+    """:return: ``q_function`` (``(B, D) -> (B,)``, differentiable in the action) and its gradient, by autograd"""
 
     def q_and_gradient(actions: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
         with th.enable_grad():
@@ -35,17 +31,13 @@ def autograd_q_and_gradient(q_function: Callable[[th.Tensor], th.Tensor]) -> QAn
 
 def refine_actions(q_and_gradient: QAndGradient, actions: th.Tensor, n_steps: int, step_size: float) -> th.Tensor:
     """
-    Hill-climb ``Q(s, a)`` from each state's action, inside the box ``[-1, 1]^D``. Each step moves ``a`` by
-    ``step`` along ``grad_a Q / |grad_a Q|`` and clips it to the box. Where Q rises, the step is taken, and
-    the next one is as long; where it does not, ``a`` stays and its next step is half as long. So Q never
-    falls, and Q and its gradient are evaluated ``n_steps + 1`` times.
+    Hill-climb ``Q(s, a)`` from each state's action ``(B, D)`` inside ``[-1, 1]^D``: each of ``n_steps`` steps moves
+    ``a`` by ``step`` along ``grad_a Q / |grad_a Q|``, clipped to the box. Where Q rises, the step is taken; where it
+    does not, ``a`` stays and its next step is half as long, so Q never falls.
 
-    :param q_and_gradient: Q and its gradient in the action (``ParticleCritic.mean_q_and_gradient``, or
-        :func:`autograd_q_and_gradient` of any differentiable Q)
-    :param actions: the starting actions, one per state, shape ``(B, D)``
-    :param n_steps: number of steps (0: the actions come back unchanged)
+    :param q_and_gradient: Q and its gradient (``ParticleCritic.mean_q_and_gradient``, :func:`autograd_q_and_gradient`)
     :param step_size: length of the first step, in the scaled action space
-    :return: the refined actions, detached, shape ``(B, D)``
+    :return: the refined actions, detached
     """
     if n_steps == 0:
         return actions
@@ -53,7 +45,6 @@ def refine_actions(q_and_gradient: QAndGradient, actions: th.Tensor, n_steps: in
     steps = th.full((current.shape[0], 1), step_size, dtype=current.dtype, device=current.device)
     q_current, gradient = q_and_gradient(current)
     for _ in range(n_steps):
-        # The gradient's direction: gradient / max(|gradient|, GRADIENT_EPSILON).
         direction = F.normalize(gradient, dim=-1, eps=GRADIENT_EPSILON)
         candidate = th.addcmul(current, steps, direction).clamp_(-1.0, 1.0)
         q_candidate, candidate_gradient = q_and_gradient(candidate)
