@@ -1,9 +1,7 @@
 """Export a trained SAP policy for an embedded controller: ONNX and TorchScript graphs with the particles baked in.
 
-The exported graph maps a batch of observations to deterministic actions in the environment's own bounds,
-``low + (a + 1) / 2 * (high - low)`` with ``a = argmax_i Q(s, mu_i)``, refined per state when the policy refines
-(``refine_steps``): what ``model.predict(obs, deterministic=True)`` returns, without SB3, gymnasium or this package
-at run time.
+The graph maps a batch of observations to what ``model.predict(obs, deterministic=True)`` returns, refinement
+included, without SB3, gymnasium or this package at run time.
 """
 
 import copy
@@ -22,14 +20,12 @@ from sb3_sap.sap.sap import SAP
 
 class DeterministicParticleActor(nn.Module):
     """
-    A frozen, self-contained copy of SAP's deterministic policy. The action part of the first layer is
-    a constant once the particle means are fixed, so it is computed here once, per critic, and stored. With
-    ``refine_steps``, the graph also climbs Q from the chosen mean, with the critic's hand-made gradient
-    (``ParticleCritic.mean_q_and_gradient``), so it needs a ReLU critic.
+    A frozen, self-contained copy of SAP's deterministic policy, the first layer's action part computed once per
+    critic. A refining policy (``refine_steps``) needs a ReLU critic, for its hand-made gradient.
 
     :param policy: the policy to freeze (``model.policy``)
     :param channels_last: take images as ``(B, H, W, C)``, the layout of an environment whose images SB3 transposes
-        for its networks (``VecTransposeImage``), instead of the policy's own ``(B, C, H, W)``
+        (``VecTransposeImage``), instead of the policy's own ``(B, C, H, W)``
     """
 
     def __init__(self, policy: ActionParticlePolicy, channels_last: bool = False) -> None:
@@ -49,10 +45,6 @@ class DeterministicParticleActor(nn.Module):
         assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"
         self.observation_space = policy.observation_space
         self.channels_last = channels_last
-        self.normalize_images = critic.normalize_images
-        self.features_extractor = critic.features_extractor
-        self.state_layers = critic.state_layers
-        self.heads = critic.heads
         means = policy.particles.means.detach().cpu().clone()
         with th.no_grad():
             action_parts = th.stack([layer(means) for layer in critic.action_layers])
@@ -62,7 +54,7 @@ class DeterministicParticleActor(nn.Module):
         self.high: th.Tensor
         self.register_buffer("means", means)
         self.register_buffer("action_parts", action_parts)
-        # Flat, as the particles are; forward gives the actions the action space's own shape.
+        # Flat, as the particles are; forward gives the actions the action space's shape.
         self.action_shape = tuple(action_space.shape)
         self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32).flatten())
         self.register_buffer("high", th.as_tensor(action_space.high, dtype=th.float32).flatten())
@@ -70,16 +62,13 @@ class DeterministicParticleActor(nn.Module):
         self.requires_grad_(False)
 
     def forward(self, observation: th.Tensor) -> th.Tensor:
-        """
-        :param observation: a batch of observations, shape ``(B, *obs_shape)``, or ``(B, H, W, C)`` images with
-            ``channels_last``
-        :return: deterministic actions in the env's bounds, shape ``(B, *action_shape)``
-        """
+        """:return: the deterministic actions ``(B, *action_shape)`` for observations ``(B, *obs_shape)``"""
         if self.channels_last:
             observation = observation.permute(0, 3, 1, 2)
-        features = self.features_extractor(preprocess_obs(observation, self.observation_space, self.normalize_images))
+        preprocessed = preprocess_obs(observation, self.observation_space, self.critic.normalize_images)
+        features = self.critic.features_extractor(preprocessed)
         q_values = th.zeros(features.shape[0], self.means.shape[0], device=features.device)
-        for index, (state_layer, head) in enumerate(zip(self.state_layers, self.heads)):  # noqa: B905 (TorchScript)
+        for index, (state_layer, head) in enumerate(zip(self.critic.state_layers, self.critic.heads)):  # noqa: B905 (TorchScript)
             hidden = state_layer(features).unsqueeze(1) + self.action_parts[index].unsqueeze(0)
             q_values = q_values + head(hidden).squeeze(-1)
         # The mean over critics, as the policy acts; dividing does not move the argmax.
@@ -128,16 +117,14 @@ def export_onnx(
 ) -> Path:
     """
     Write the deterministic policy as an ONNX graph: input ``observation`` ``(batch, *obs_shape)`` (float32, or the
-    images' own dtype, uint8), output ``action`` ``(batch, *action_shape)``, with a dynamic batch size. Needs the
-    ``export`` extra (onnx, onnxscript).
+    images' own uint8), output ``action`` ``(batch, *action_shape)``. Needs the ``export`` extra (onnx, onnxscript).
 
     :param model: a trained SAP model, or its policy
     :param path: where to write the ``.onnx`` file
     :param opset_version: ONNX opset
     :param channels_last: for image observations, whether the graph takes ``(batch, H, W, C)`` images, as an
-        environment gives them when SB3 transposes them for its networks, or the policy's ``(batch, C, H, W)``.
-        ``None``: the layout of the model's environment; a model without one (a policy, a model loaded without env)
-        must say
+        environment gives them when SB3 transposes them, or the policy's ``(batch, C, H, W)``. ``None``: the layout of
+        the model's environment; a model without one (a policy, a model loaded without env) must say
     :return: the path written
     """
     actor = _actor(model, channels_last)
@@ -161,13 +148,8 @@ def export_onnx(
 
 def export_torchscript(model: SAP | ActionParticlePolicy, path: str | Path, channels_last: bool | None = None) -> Path:
     """
-    Write the deterministic policy as a TorchScript file, loadable with ``torch.jit.load`` alone. It takes what
-    :func:`export_onnx`'s graph takes.
-
-    :param model: a trained SAP model, or its policy
-    :param path: where to write the ``.pt`` file
-    :param channels_last: for image observations, as in :func:`export_onnx`
-    :return: the path written
+    Write the deterministic policy as a TorchScript file, for ``torch.jit.load`` alone; the arguments and the input
+    are :func:`export_onnx`'s.
     """
     actor = _actor(model, channels_last)
     path = Path(path)

@@ -18,21 +18,13 @@ EVAL_SEED_OFFSET = 1000
 
 
 class Evaluation(NamedTuple):
-    """What :func:`train_and_evaluate` measured: the mean and standard deviation of the evaluation returns."""
-
     mean_return: float
     std_return: float
 
 
 def sap_hyperparams(env_id: str, **overrides: Any) -> tuple[dict[str, Any], int]:
-    """
-    The ``sap.yml`` entry of ``env_id`` with ``overrides`` applied, split into SAP's keyword arguments and
-    the training budget.
-
-    :param env_id: a Gymnasium environment id
-    :param overrides: values that replace the file's (``n_timesteps`` included)
-    :return: the keyword arguments of :class:`sb3_sap.SAP` and ``n_timesteps``
-    """
+    """:return: the ``sap.yml`` entry of ``env_id`` with ``overrides`` (``n_timesteps`` included), as SAP's keyword
+    arguments and ``n_timesteps``"""
     params = {**load_hyperparams(env_id), **overrides}
     return params, int(params.pop("n_timesteps"))
 
@@ -47,16 +39,9 @@ def train_and_evaluate(
     progress_bar: bool = False,
 ) -> Evaluation:
     """
-    Train SAP on ``env_id``, then evaluate its deterministic policy with SB3's ``evaluate_policy`` on an env
-    seeded with ``seed + EVAL_SEED_OFFSET``.
+    Train SAP on ``env_id`` with ``hyperparams`` (SAP's keyword arguments, ``policy`` included) and ``seed``, then
+    evaluate its deterministic policy with SB3's ``evaluate_policy`` on an env seeded with ``seed + EVAL_SEED_OFFSET``.
 
-    :param env_id: a Gymnasium environment id
-    :param hyperparams: SAP's keyword arguments (``policy`` included), e.g. from :func:`sap_hyperparams`
-    :param n_timesteps: training budget
-    :param seed: seed of the model and of the training env
-    :param n_eval_episodes: evaluation episodes
-    :param device: PyTorch device
-    :param progress_bar: show SB3's progress bar during training
     :return: the mean and standard deviation of the evaluation episodes' returns
     """
     model = SAP(env=make_vec_env(env_id, n_envs=1, seed=seed), seed=seed, device=device, **hyperparams)
@@ -68,10 +53,7 @@ def train_and_evaluate(
 
 
 def main(argv: list[str] | None = None) -> float:
-    """
-    :param argv: command-line arguments (default: ``sys.argv[1:]``)
-    :return: the mean deterministic evaluation return
-    """
+    """:return: the mean deterministic evaluation return, for the command-line arguments ``argv``"""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium environment id")
     parser.add_argument("--timesteps", type=float, default=None, help="training budget (default: sap.yml's n_timesteps)")
@@ -95,7 +77,7 @@ def main(argv: list[str] | None = None) -> float:
             f"--timesteps {n_timesteps} is not above learning_starts {learning_starts}, so SAP would take no gradient "
             "step: pass a larger --timesteps, or --learning-starts (the benchmarks use a tenth of the budget)"
         )
-    # device "auto", as SB3's own default: the quick start uses a GPU where there is one.
+    # On a GPU where there is one.
     mean_return, std_return = train_and_evaluate(
         args.env, params, n_timesteps, seed=args.seed, n_eval_episodes=args.n_eval_episodes, device="auto", progress_bar=True
     )

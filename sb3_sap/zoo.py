@@ -1,7 +1,7 @@
 """rl-zoo3 integration: SAP in ``ALGOS``, its default ``sap.yml``, and an optuna sampler.
 
-rl-zoo3 has no plugin mechanism, so :func:`register` fills in its module-level tables. It runs by itself
-when ``rl_zoo3`` is imported (see ``sb3_sap_zoo_hook``); calling it again changes nothing.
+rl-zoo3 has no plugin mechanism, so :func:`register` fills in its module-level tables, by itself when ``rl_zoo3`` is
+imported (``sb3_sap_zoo_hook``); calling it again changes nothing.
 """
 
 import inspect
@@ -24,17 +24,12 @@ NET_ARCH = {
 
 def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Optuna sampler for SAP: the entropy coefficient, the particle set (``n_particles``, ``d_min``,
-    ``sigma_max``, ``particle_update_interval``, ``particle_init_range``), the refinement (``refine_steps``), both
-    learning rates, ``batch_size``, ``tau``, ``gamma``, the Q network size and the number of critics. The ranges
-    bracket SAP's defaults (alpha and d_min aside: the sampler tunes a fixed alpha and a fixed d_min, and the
-    defaults follow rules, whose values on a 6-D task lie in the ranges) and the paper's and the authors' values
-    (the authors' batch of 100 aside: batches are powers of two).
+    Optuna sampler for SAP, in rl-zoo3's signature (``n_actions``, ``n_envs`` and ``additional_args`` unused). It
+    samples a fixed alpha and d_min, the particle set, the refinement, both learning rates, ``batch_size``, ``tau``,
+    ``gamma``, the Q network and the number of critics, in ranges that hold the paper's and the authors' values (their
+    batch of 100 aside: batches are powers of two) and SAP's defaults (or, for alpha and d_min, which follow rules,
+    their values on a 6-D task).
 
-    :param trial: the optuna trial
-    :param n_actions: action dimension (unused, part of rl-zoo3's sampler signature)
-    :param n_envs: number of environments (unused)
-    :param additional_args: rl-zoo3's extra arguments (unused)
     :return: keyword arguments of :class:`sb3_sap.SAP`
     """
     sampled: dict[str, Any] = {
@@ -46,19 +41,14 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
         "tau": trial.suggest_float("tau", 0.0005, 0.05, log=True),
         "ent_coef": trial.suggest_float("ent_coef", 1e-3, 1.0, log=True),
         "n_particles_pow": trial.suggest_int("n_particles_pow", 3, 7),
-        # Euclidean, in [-1, 1]^D. The range holds the authors' 0.316 and 0.548 (their min_d 0.1 and 0.3, which
-        # they compare with the squared distance) and reaches 1.0, about the median nearest-neighbour distance
-        # of N = 8 to 128 uniform means in 6 dimensions (1.2 to 0.7): far above it, in small D, most of the set
-        # would be re-drawn at every particle update. 0 turns resampling off.
+        # Holds the authors' 0.316 and 0.548 (their squared min_d 0.1 and 0.3) and reaches about the median
+        # nearest-neighbour distance of N = 8 to 128 uniform means in 6 dimensions (1.2 to 0.7); 0 turns resampling off.
         "d_min": trial.suggest_float("d_min", 0.0, 1.0),
         "sigma_max": trial.suggest_float("sigma_max", 0.01, 0.5, log=True),
         "particle_update_interval": trial.suggest_categorical("particle_update_interval", [1, 5, 10, 50, 100, 200]),
-        # 1: the whole box, as in the paper.
         "particle_init_range": trial.suggest_float("particle_init_range", 0.1, 1.0),
-        # 0: the paper's policy, which acts on the particles alone.
         "refine_steps": trial.suggest_categorical("refine_steps", [0, 1, 2, 5, 10]),
         "net_arch": trial.suggest_categorical("net_arch", list(NET_ARCH)),
-        # 2: SAC's and TD3's pair, whose minimum the soft target takes.
         "n_critics": trial.suggest_categorical("n_critics", [1, 2]),
     }
     trial.set_user_attr("gamma", 1 - sampled["one_minus_gamma"])
@@ -69,16 +59,12 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
 
 def convert_sap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
-    Turn the raw values of :func:`sample_sap_params` (as an optuna study stores them) into SAP's
-    keyword arguments; rl-zoo3 calls it for ``--trial-id`` and for its best-trial report.
-
-    :param sampled_params: the trial's parameters
-    :return: keyword arguments of :class:`sb3_sap.SAP`, the policy's settings in ``policy_kwargs``
+    :return: SAP's keyword arguments, the policy's settings in ``policy_kwargs``, from the raw values of
+        :func:`sample_sap_params` (as an optuna study stores them), for rl-zoo3's ``--trial-id`` and best-trial report
     """
     hyperparams = dict(sampled_params)
     hyperparams["gamma"] = 1 - hyperparams.pop("one_minus_gamma")
     hyperparams["batch_size"] = 2 ** hyperparams.pop("batch_size_pow")
-    # The policy's settings of the method go where the policy takes them.
     policy_kwargs = {name: hyperparams.pop(name) for name in POLICY_SETTINGS if name in hyperparams}
     policy_kwargs["n_particles"] = 2 ** hyperparams.pop("n_particles_pow")
     hyperparams["policy_kwargs"] = dict(net_arch=NET_ARCH[hyperparams.pop("net_arch")], activation_fn=nn.ReLU, **policy_kwargs)
@@ -97,7 +83,6 @@ def register() -> None:
     if getattr(manager_cls.__init__, "_sb3_sap", False):
         return
     original_init = manager_cls.__init__
-
     signature = inspect.signature(original_init)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -107,6 +92,6 @@ def register() -> None:
         if given.get("algo") == "sap" and given.get("config") is None:
             self.config = str(HYPERPARAMS_PATH)
 
-    # rl-zoo3 has no plugin mechanism, so its class is patched in place: mypy rightly flags both lines.
+    # The class is patched in place: mypy rightly flags both lines.
     __init__._sb3_sap = True  # type: ignore[attr-defined]
     manager_cls.__init__ = __init__  # type: ignore[method-assign]
