@@ -5,6 +5,7 @@ import math
 import pathlib
 import warnings
 import weakref
+from collections import defaultdict
 from collections.abc import Iterable
 from typing import Any, ClassVar, TypeVar, cast
 
@@ -67,11 +68,8 @@ def spread_states(observations: PyTorchObs, n_states: int) -> PyTorchObs:
 
 
 class AfterPolicyLoad:
-    """
-    The post-hook of the policy's ``load_state_dict``: it tells the algorithm that new weights came in. It holds a
-    weak reference, so that the policy does not keep the algorithm alive; a deep copy hooks the copied algorithm, a
-    policy copied or pickled alone has none.
-    """
+    """The post-hook of the policy's ``load_state_dict``, which tells the algorithm, held by a weak reference (that of a
+    deep copy, none for a policy copied or pickled alone), that new weights came in."""
 
     def __init__(self, model: "SAP | None") -> None:
         self.model = None if model is None else weakref.ref(model)
@@ -91,30 +89,27 @@ class AfterPolicyLoad:
 
 class SAP(OffPolicyAlgorithm):
     """
-    Soft Action Particle method (SAP). N Gaussian action particles replace the actor: the policy is
-    ``softmax_i(Q(s, a_i) / alpha)``, the critic learns from the soft target
-    ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) / alpha)`` at the Polyak-averaged target particles, and every
-    ``particle_update_interval`` gradient steps the particles climb the policy-weighted gradient of Q (eq. 7/8), their
-    means are projected back into the action box, and crowded particles are resampled (eq. 9).
+    Soft Action Particle method (SAP): N Gaussian action particles replace the actor. The policy is
+    ``softmax_i(Q(s, a_i) / alpha)``, the critic learns from ``r + gamma * alpha * logsumexp_i(Q_target(s', a_i) /
+    alpha)`` at the Polyak-averaged target particles, and every ``particle_update_interval`` gradient steps the
+    particles climb the policy-weighted gradient of Q (eq. 7/8), are projected into the action box, and are resampled
+    where crowded (eq. 9).
 
     Paper: "Soft Action Particle Deep Reinforcement Learning for a Continuous Action Space", IROS 2019. The defaults
-    are tuned for short budgets (see the benchmarks), with alpha learned. Each parameter names the authors' value
-    (their code: rllab-snu/soft_action_particle_method); ``PAPER_HYPERPARAMS`` holds them all, for
-    ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)``. The policy's settings of the method (``n_particles``,
-    ``sigma_max``, ``n_critics``, ``refine_steps``, ``refine_step_size``, ``particle_init_range``) are arguments of
-    :class:`~sb3_sap.ActionParticlePolicy`, given in ``policy_kwargs``, as SAC takes ``n_critics``.
+    are tuned for short budgets; each parameter names the authors' value (their code:
+    rllab-snu/soft_action_particle_method), and ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)`` takes them all. The
+    policy's settings of the method (``n_particles``, ``sigma_max``, ``n_critics``, ``refine_steps``,
+    ``refine_step_size``, ``particle_init_range``) go in ``policy_kwargs`` (:class:`~sb3_sap.ActionParticlePolicy`).
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: learning rate of the Q network and of log alpha, a float or a schedule (authors' code: 1e-4)
-    :param particle_learning_rate: learning rate of the particle means and stds, a float or a schedule (authors'
-        code: 1e-2)
+    :param learning_rate: learning rate of the Q network and of log alpha, or a schedule (authors' code: 1e-4)
+    :param particle_learning_rate: learning rate of the particle means and stds, or a schedule (authors' code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
-    :param learning_starts: how many steps to collect before the first gradient step (the authors' 10,000 and
-        rl-zoo3's for MuJoCo)
+    :param learning_starts: how many steps to collect before the first gradient step
     :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian instead of its
-        softmax policy. ``None``: ``learning_starts``, so nothing learns meanwhile, as in SB3. The authors train during
-        it: their setting is ``learning_starts=batch_size, warmup_steps=10_000``
+        policy (``None``: ``learning_starts``). The authors train meanwhile: ``learning_starts=batch_size,
+        warmup_steps=10_000``
     :param batch_size: minibatch size (authors' code: 100)
     :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
     :param gamma: discount factor (authors' code: 0.99)
@@ -125,29 +120,24 @@ class SAP(OffPolicyAlgorithm):
     :param replay_buffer_kwargs: keyword arguments of the replay buffer
     :param optimize_memory_usage: memory-efficient replay buffer variant (see SB3's ReplayBuffer)
     :param n_steps: n-step returns for the critic, through SB3's NStepReplayBuffer
-    :param ent_coef: entropy coefficient alpha of the softmax policy and the soft target: a float in
-        ``ENT_COEF_BOUNDS`` (fixed), or ``"auto"``: log alpha is learned, inside ``ENT_COEF_BOUNDS``, so that the
-        acting policy's softmax entropy on ``ENTROPY_STATES`` of each batch's states tracks ``target_entropy``, as SAC
-        learns its temperature; ``"auto_0.1"`` starts it at 0.1 instead of 1.0. The authors fix it (their grid: 0.5,
-        0.1, 0.01)
-    :param target_entropy: the entropy in nats that ``ent_coef="auto"`` aims at, in ``[0, log N]``; ``"auto"`` is
+    :param ent_coef: entropy coefficient alpha: a float in ``ENT_COEF_BOUNDS``, or ``"auto"`` (``"auto_0.1"``: from
+        0.1 instead of 1): log alpha is learned, inside the bounds, so that the softmax entropy on ``ENTROPY_STATES``
+        of each batch's states tracks ``target_entropy``, as SAC learns its temperature. The authors fix it (their
+        grid: 0.5, 0.1, 0.01)
+    :param target_entropy: the entropy in nats that ``ent_coef="auto"`` aims at, in ``[0, log N]``; ``"auto"``:
         ``TARGET_ENTROPY_FRACTION * log(N)``
-    :param d_min: two means closer than this Euclidean distance are a crowded pair (eq. 9). ``"auto"``:
-        ``particles.auto_d_min`` for N and the action dimension (0.95 for N = 8 in 6 dimensions), times
-        ``particle_init_range``; ``d_min_`` holds the value in use. The authors compare the squared distance with
-        their ``min_d``: their HalfCheetah value 0.3 is ``d_min = sqrt(0.3) = 0.548``
+    :param d_min: the Euclidean distance under which two means are a crowded pair (eq. 9). ``"auto"``:
+        ``particles.auto_d_min`` (0.95 for N = 8 in 6 dimensions) times ``particle_init_range``, kept in ``d_min_``.
+        The authors compare the squared distance: their HalfCheetah ``min_d`` 0.3 is ``d_min = sqrt(0.3)``
     :param particle_update_interval: gradient steps between particle updates, the paper's c (paper and code: 100)
-    :param particle_update: ``"weighted"`` (eq. 7/8, SAP), ``"naive"`` (the plain mean of grad_a Q, the "Grad"
-        ablation) or ``"none"`` (the "Fixed particles" ablation: the particles and their targets never change; it
-        needs ``resampling="none"``)
-    :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice for
-        Swimmer and Hopper) or ``"none"``
+    :param particle_update: ``"weighted"`` (eq. 7/8), ``"naive"`` (the plain mean of grad_a Q, the "Grad" ablation)
+        or ``"none"`` (the "Fixed particles" ablation, with ``resampling="none"``: particles and targets never change)
+    :param resampling: ``"random"`` (uniform re-draw), ``"dpp"`` (greedy DPP re-draw, the authors' choice for Swimmer
+        and Hopper) or ``"none"``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
-    :param target_precision: how the soft target's B x N evaluation of the target critic runs
-        (``fast.ParticleQEvaluator``): ``"float32"`` (exact), ``"bfloat16"`` (its hidden layers on a bfloat16 copy,
-        Q within about 0.1%) or ``"auto"``: bfloat16 where the hardware multiplies it fast (a CPU with AMX, a CUDA
-        device with bfloat16), chosen once at set-up and kept in ``target_precision_`` (and by a saved model);
-        ``verbose=1`` prints the choice
+    :param target_precision: how the soft target's B x N evaluation runs (``fast.ParticleQEvaluator``): ``"float32"``
+        (exact), ``"bfloat16"`` (Q within about 0.1%) or ``"auto"``: bfloat16 where the hardware multiplies it fast,
+        chosen once, kept in ``target_precision_`` and by a saved model, and printed at ``verbose=1``
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: arguments of the policy (``net_arch``, ``n_particles``, ``refine_steps``, ...)
@@ -220,11 +210,8 @@ class SAP(OffPolicyAlgorithm):
         self.target_precision_: str | None = None
         check_hyperparameters(self, policy_kwargs or {})
         # What the policy gets from SAP's own arguments: a caller's policy_kwargs may only repeat it.
-        check_policy_kwargs(
-            policy_kwargs or {},
-            ent_coef=parse_ent_coef(ent_coef)[0],
-            particle_learning_rate=FloatSchedule(particle_learning_rate)(1),
-        )
+        initial_lr = FloatSchedule(particle_learning_rate)(1)
+        check_policy_kwargs(policy_kwargs or {}, ent_coef=parse_ent_coef(ent_coef)[0], particle_learning_rate=initial_lr)
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
@@ -388,13 +375,8 @@ class SAP(OffPolicyAlgorithm):
 
     @th.no_grad()
     def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
-        """
-        The mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a draw of
-        the online particles, over a batch of states: what ``ent_coef="auto"`` drives towards ``target_entropy``.
-
-        :param observations: a batch of observations
-        :return: the mean entropy, a scalar
-        """
+        """:return: the mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
+        draw of the particles, over a batch of observations: what ``ent_coef="auto"`` drives to ``target_entropy``"""
         self._entropy_evaluator.sync()
         features = self.critic.extract_features(observations, self.critic.features_extractor)
         actions, _ = self.particles.sample()
@@ -402,13 +384,8 @@ class SAP(OffPolicyAlgorithm):
         return softmax_entropy(q_values, self.policy.ent_coef_tensor).mean()
 
     def _ent_coef_step(self, entropy: th.Tensor, at_bound: list[th.Tensor]) -> th.Tensor:
-        """
-        One step of SAC's temperature loss, ``log alpha * (H - target_entropy)``, with the softmax's exact entropy H.
-
-        :param entropy: the acting policy's mean entropy, a scalar without gradient
-        :param at_bound: gets whether the bounds stopped alpha (a tensor: reading it would wait on the device)
-        :return: the loss
-        """
+        """One step of SAC's temperature loss ``log alpha * (H - target_entropy)`` at the policy's mean entropy H, which
+        appends to ``at_bound`` whether the bounds stopped alpha. :return: the loss"""
         assert self.log_ent_coef is not None and self.ent_coef_optimizer is not None, "only ent_coef='auto' learns alpha"
         # The loss is linear in log alpha: its gradient, H - target, is set without autograd.
         gap = entropy - self.target_entropy_value
@@ -420,11 +397,7 @@ class SAP(OffPolicyAlgorithm):
 
     @th.no_grad()
     def _apply_log_ent_coef(self) -> th.Tensor:
-        """
-        Clamp log alpha into ``ENT_COEF_BOUNDS`` and copy it and alpha into the policy, which acts and saves with them.
-
-        :return: whether the clamp moved log alpha (a bool tensor)
-        """
+        """Clamp log alpha into ``ENT_COEF_BOUNDS``, copy it and alpha into the policy. :return: whether it moved"""
         assert self.log_ent_coef is not None, "only ent_coef='auto' learns log alpha"
         low, high = ENT_COEF_BOUNDS
         clamped = self.log_ent_coef.clamp(math.log(low), math.log(high))
@@ -490,12 +463,7 @@ class SAP(OffPolicyAlgorithm):
             self._apply_log_ent_coef()
 
         # Statistics stay on the device until the end of the call, so the loop never waits on it.
-        critic_losses: list[th.Tensor] = []
-        q_means: list[th.Tensor] = []
-        target_entropies: list[th.Tensor] = []
-        entropies: list[th.Tensor] = []
-        ent_coef_losses: list[th.Tensor] = []
-        at_bound: list[th.Tensor] = []
+        stats: dict[str, list[th.Tensor]] = defaultdict(list)
         assert self.replay_buffer is not None, "learn() builds the replay buffer before it trains"
         for _ in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -504,20 +472,20 @@ class SAP(OffPolicyAlgorithm):
 
             if self.ent_coef_optimizer is not None:
                 entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
-                entropies.append(entropy)
-                ent_coef_losses.append(self._ent_coef_step(entropy, at_bound))
+                stats["policy_entropy"].append(entropy)
+                stats["ent_coef_loss"].append(self._ent_coef_step(entropy, stats["at_bound"]))
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
-                target_entropies.append(softmax_entropy(next_q_values, ent_coef).mean())
+                stats["target_entropy"].append(softmax_entropy(next_q_values, ent_coef).mean())
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
             assert isinstance(critic_loss, th.Tensor)
-            critic_losses.append(critic_loss.detach())
-            q_means.append(current_q_values[0].detach().mean())
+            stats["critic_loss"].append(critic_loss.detach())
+            stats["q_mean"].append(current_q_values[0].detach().mean())
 
             self.critic.optimizer.zero_grad()
             critic_loss.backward()
@@ -532,7 +500,7 @@ class SAP(OffPolicyAlgorithm):
             if self._n_updates % self.particle_update_interval == 0:
                 self._update_particles(replay_data.observations)
 
-        self._record(critic_losses, q_means, target_entropies, entropies, ent_coef_losses, at_bound)
+        self._record(stats)
 
     def soft_target(
         self,
@@ -544,13 +512,10 @@ class SAP(OffPolicyAlgorithm):
     ) -> tuple[th.Tensor, th.Tensor]:
         """
         The soft Bellman target ``y = r + gamma (1 - done) alpha logsumexp_i(Q_target(s', a_i) / alpha)`` for one draw
-        of the target particles, shared by the batch; with several critics, Q_target is their minimum.
+        of the target particles (eps ``noise``, shape ``(N, D)``, or drawn), shared by the batch; with several critics,
+        Q_target is their minimum. ``rewards`` and ``dones`` (terminations) are ``(B, 1)``, ``discounts`` gamma or the
+        n-step returns' own.
 
-        :param rewards: rewards, shape ``(B, 1)``
-        :param dones: episode-end flags (terminations only), shape ``(B, 1)``
-        :param next_observations: the next observations
-        :param discounts: gamma, or the per-sample discounts of n-step returns
-        :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
         :return: the targets ``(B, 1)`` and the Q-values ``(B, N)`` they were made from
         """
         features = self.critic_target.extract_features(next_observations, self.critic_target.features_extractor)
@@ -562,12 +527,10 @@ class SAP(OffPolicyAlgorithm):
     def particle_objective(self, observations: PyTorchObs, noise: th.Tensor | None = None) -> tuple[th.Tensor, th.Tensor]:
         """
         What the particle step ascends. ``"weighted"``: ``sum_s sum_i stopgrad(pi(a_i|s)) Q(s, a_i)`` with
-        ``a_i = clip(mu_i + sigma_i eps_i)``, whose gradients are eq. 7 (means) and eq. 8 (stds), summed over the
-        batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``. Only the particles get gradients.
+        ``a_i = clip(mu_i + sigma_i eps_i)`` (eps: ``noise``, or drawn), whose gradients are eq. 7 (means) and eq. 8
+        (stds), summed over the batch as in the authors' code. ``"naive"``: ``sum_s sum_i Q(s, a_i)``.
 
-        :param observations: a batch of observations
-        :param noise: eps of the particle draw, shape ``(N, D)``; drawn when None
-        :return: the objective, a scalar, and the mean entropy of the policy weights it used (a free diagnostic)
+        :return: the objective, and the mean entropy of the policy weights it used (a free diagnostic)
         """
         with th.no_grad():
             features = self.critic.extract_features(observations, self.critic.features_extractor)
@@ -581,11 +544,8 @@ class SAP(OffPolicyAlgorithm):
         return (weights * q_values).sum(), entropy
 
     def _update_particles(self, observations: PyTorchObs) -> None:
-        """
-        One particle step (section IV-B): a gradient step on ``particle_objective``, the std clip, the projection of
-        the means, the resampling of crowded particles and the target particle update. Fixed particles
-        (``particle_update="none"``) only take the diagnostics.
-        """
+        """One particle step (section IV-B): ascent on ``particle_objective``, the std clip, the projection of the means,
+        the resampling and the target particle update; fixed particles only take the diagnostics."""
         if self.particle_update == "none":
             n_resampled = th.zeros((), dtype=th.long, device=self.device)
             self._particle_diagnostics = {**self.particles.diagnostics(self.d_min_), "n_resampled": n_resampled}
@@ -603,24 +563,17 @@ class SAP(OffPolicyAlgorithm):
         self._particle_diagnostics = diagnostics
         self.particles.update_targets_(self.tau)
 
-    def _record(
-        self,
-        critic_losses: list[th.Tensor],
-        q_means: list[th.Tensor],
-        target_entropies: list[th.Tensor],
-        entropies: list[th.Tensor],
-        ent_coef_losses: list[th.Tensor],
-        at_bound: list[th.Tensor],
-    ) -> None:
+    def _record(self, stats: dict[str, list[th.Tensor]]) -> None:
         """Log a ``train`` call: the critic, alpha, and the particles' diagnostics (the paper's Fig. 1 among them)."""
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
-        if ent_coef_losses:
-            self.logger.record("train/ent_coef_loss", th.stack(ent_coef_losses).mean().item())
+        entropies = stats["policy_entropy"]
+        if stats["ent_coef_loss"]:
+            self.logger.record("train/ent_coef_loss", th.stack(stats["ent_coef_loss"]).mean().item())
         if entropies:
             self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
-        if at_bound:
-            fraction = th.stack(at_bound).float().mean().item()
+        if stats["at_bound"]:
+            fraction = th.stack(stats["at_bound"]).float().mean().item()
             self.logger.record("train/ent_coef_at_bound", fraction)
             if fraction > 0 and not self._ent_coef_bound_warned:
                 self._ent_coef_bound_warned = True
@@ -632,11 +585,12 @@ class SAP(OffPolicyAlgorithm):
                     "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
                     RuntimeWarning,
                 )
-        if critic_losses:
-            stats = th.stack([th.stack(critic_losses), th.stack(q_means), th.stack(target_entropies)]).mean(dim=1).cpu()
-            self.logger.record("train/critic_loss", stats[0].item())
-            self.logger.record("train/q_mean", stats[1].item())
-            self.logger.record("train/target_softmax_entropy", stats[2].item())
+        if stats["critic_loss"]:
+            names = ("critic_loss", "q_mean", "target_entropy")
+            means = th.stack([th.stack(stats[name]) for name in names]).mean(dim=1).cpu()
+            self.logger.record("train/critic_loss", means[0].item())
+            self.logger.record("train/q_mean", means[1].item())
+            self.logger.record("train/target_softmax_entropy", means[2].item())
         if self._particle_diagnostics:
             diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
             if not entropies and "policy_entropy" in diagnostics:
@@ -657,12 +611,8 @@ class SAP(OffPolicyAlgorithm):
         exact_match: bool = True,
         device: th.device | str = "auto",
     ) -> None:
-        """
-        SB3's ``set_parameters`` (also the path of ``SAP.load``). alpha and log alpha travel in the policy's buffers:
-        with ``ent_coef="auto"`` learning goes on from the alpha that came in, a fixed ``ent_coef`` stays. The state of
-        alpha's optimizer is taken where both sides have one, so a model saved with a fixed alpha loads with
-        ``ent_coef="auto"`` and back.
-        """
+        """SB3's ``set_parameters`` (also ``SAP.load``'s). A learned alpha goes on from the one that came in, a fixed one
+        stays; alpha's optimizer state is taken where both sides have one, so a fixed-alpha model loads as "auto"."""
         if isinstance(load_path_or_dict, dict):
             params = dict(load_path_or_dict)
         else:
