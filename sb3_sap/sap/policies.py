@@ -125,14 +125,8 @@ class ParticleCritic(BaseModel):
         )
 
     def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
-        """
-        Q averaged over the critics, and its gradient in the action, for these states: what ``refine_actions`` climbs.
-        A ReLU critic is differentiated by hand, without the autograd graph that costs more than the few rows of acting;
-        another activation goes through autograd.
-
-        :param features: extracted features, shape ``(B, F)``
-        :return: a function from actions ``(B, D)`` to ``(Q (B,), dQ/da (B, D))``
-        """
+        """:return: what ``refine_actions`` climbs: Q averaged over the critics, and its gradient in the action, of the
+        states' features ``(B, F)``, by hand for a ReLU critic (autograd's graph costs more than the few rows of acting)"""
         if not self.relu_heads:
             return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
         n_critics = self.n_critics
@@ -209,16 +203,14 @@ class ActionParticlePolicy(BasePolicy):
     :param observation_space: observation space
     :param action_space: action space (a bounded Box)
     :param lr_schedule: learning rate schedule of the critic
-    :param net_arch: hidden layers of the Q network, as a list or as SAC's ``dict(qf=[...])`` (SAP has no actor).
-        Default ``[256, 256]``, SAC's; the paper describes ``[400, 300, 300]`` (the authors' code: 300/400, the
-        action entering at the second layer)
+    :param net_arch: hidden layers of the Q network, as a list or as SAC's ``dict(qf=[...])`` (SAP has no actor);
+        None: SAC's ``[256, 256]`` (the paper: ``[400, 300, 300]``)
     :param activation_fn: activation function
     :param features_extractor_class: features extractor to use
     :param features_extractor_kwargs: keyword arguments of the features extractor
     :param normalize_images: whether to divide images by 255
     :param optimizer_class: optimizer of the critic and of the particles
-    :param optimizer_kwargs: extra keyword arguments of the optimizer; for Adam and AdamW, None means
-        ``{"fused": True}``
+    :param optimizer_kwargs: extra keyword arguments of the optimizer (None: ``{"fused": True}`` for Adam and AdamW)
     :param n_critics: number of Q networks (SAC's 2; the paper: 1). The soft target takes their minimum, acting and
         the particle step their mean
     :param n_particles: number of particles N, the paper's N_A (paper: 128)
@@ -226,8 +218,7 @@ class ActionParticlePolicy(BasePolicy):
     :param ent_coef: the entropy coefficient alpha of the softmax (SAP sets it from its own ``ent_coef``)
     :param particle_learning_rate: initial learning rate of the particles (SAP sets it from its own)
     :param refine_steps: beyond the paper: when acting, this many steps of gradient ascent on Q from the chosen
-        particle's mean make the action per-state (``refinement.refine_actions``); 0 is the paper's policy. The soft
-        target and the particle step are unchanged
+        particle's mean make the action per-state (``refinement.refine_actions``); 0 is the paper's policy
     :param refine_step_size: length of the first refinement step, in the scaled action space
     :param particle_init_range: beyond the paper: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the
         scaled action space (the paper's is 1, the whole box); SAP's ``d_min="auto"`` scales with it
@@ -293,10 +284,8 @@ class ActionParticlePolicy(BasePolicy):
         self.critic_target.load_state_dict(self.critic.state_dict())
         self.critic_target.set_training_mode(False)
 
-        self.particles = ActionParticles(
-            self.n_particles, get_action_dim(self.action_space), self.sigma_max, self.particle_init_range
-        )
-        lr = self.particle_learning_rate
+        action_dim, lr = get_action_dim(self.action_space), self.particle_learning_rate
+        self.particles = ActionParticles(self.n_particles, action_dim, self.sigma_max, self.particle_init_range)
         self.particles.optimizer = self.optimizer_class(self.particles.parameters(), lr=lr, **self.optimizer_kwargs)  # type: ignore[call-arg]
         # Buffers, so that alpha travels with the weights (save, load, get_parameters). A learned alpha is the exp of
         # its log, which is learned: the log travels too, as exp and log do not undo each other to the bit.
@@ -323,29 +312,22 @@ class ActionParticlePolicy(BasePolicy):
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(
-            dict(
-                net_arch=self.net_arch,
-                activation_fn=self.activation_fn,
-                **{name: getattr(self, name) for name in POLICY_SETTINGS},
-                ent_coef=self.ent_coef,
-                lr_schedule=self._dummy_schedule,
-                particle_learning_rate=self.particle_learning_rate,
-                optimizer_class=self.optimizer_class,
-                optimizer_kwargs=self.optimizer_kwargs,
-                features_extractor_class=self.features_extractor_class,
-                features_extractor_kwargs=self.features_extractor_kwargs,
-            )
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            **{name: getattr(self, name) for name in POLICY_SETTINGS},
+            ent_coef=self.ent_coef,
+            lr_schedule=self._dummy_schedule,
+            particle_learning_rate=self.particle_learning_rate,
+            optimizer_class=self.optimizer_class,
+            optimizer_kwargs=self.optimizer_kwargs,
+            features_extractor_class=self.features_extractor_class,
+            features_extractor_kwargs=self.features_extractor_kwargs,
         )
         return data
 
     def particle_q_values(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """
-        The Q-values the policy acts on: the mean over the critics, differentiable in the particles.
-
-        :param features: extracted features, shape ``(B, F)``
-        :param particles: actions shared by all states, shape ``(N, D)``
-        :return: Q-values of shape ``(B, N)``
-        """
+        """:return: the Q-values ``(B, N)`` that the policy acts on, the mean over the critics, of features ``(B, F)`` at
+        particles ``(N, D)``, differentiable in the particles"""
         return self.critic.q_particles(features, particles).mean(dim=0)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:
@@ -368,10 +350,8 @@ class ActionParticlePolicy(BasePolicy):
         return super().predict(observation, state, episode_start, deterministic)
 
     def unscale_action(self, scaled_action: np.ndarray) -> np.ndarray:
-        """
-        Rescale an action from ``[-1, 1]`` to the action space's ``[low, high]``, in its dtype. The clip maps a mean on
-        the box's surface to the bound itself, which ``low + (a + 1) / 2 * (high - low)`` alone can round past.
-        """
+        """Rescale an action from ``[-1, 1]`` to ``[low, high]``, in the space's dtype, clipped: a mean on the box's surface
+        maps to the bound itself, which ``low + (a + 1) / 2 * (high - low)`` alone can round past."""
         action_space = cast(spaces.Box, self.action_space)
         low, high = action_space.low, action_space.high
         return np.clip(low + 0.5 * (scaled_action + 1.0) * (high - low), low, high).astype(action_space.dtype, copy=False)
@@ -422,12 +402,8 @@ class ActionParticlePolicy(BasePolicy):
         return (refined + actions - means).clamp(-1.0, 1.0)
 
     def _act_in_numpy(self, mean_q: NumpyMeanQ, deterministic: bool) -> th.Tensor:
-        """
-        ``_act`` for one state in numpy, whose small operations cost a fraction of a torch operation's fixed cost. The
-        particles and the index are drawn by torch's generator, as on the batched path.
-
-        :return: the action, shape ``(1, D)``
-        """
+        """``_act`` for one state in numpy, where small operations cost a fraction of torch's; the draws are torch's, as on
+        the batched path. :return: the action, shape ``(1, D)``"""
         means = self.particles.means.detach().numpy()
         if deterministic:
             index = int(np.argmax(mean_q.values(means)))

@@ -315,42 +315,36 @@ class SAP(OffPolicyAlgorithm):
 
     @property
     def replay_buffer(self) -> ReplayBuffer | None:
-        """The replay buffer; a model loaded without an env builds it here, at the first use."""
+        """The replay buffer; a model loaded without an env replaces its stand-in here, at the first use, as SB3 builds it."""
         if self._replay_buffer_deferred:
-            self._materialize_replay_buffer()
+            replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
+            assert self.replay_buffer_class is not None, "_setup_model() chooses the class before any buffer exists"
+            if issubclass(self.replay_buffer_class, HerReplayBuffer):
+                if self.env is None:
+                    raise ValueError(
+                        "replay_buffer_class=HerReplayBuffer needs an environment to build its buffer: pass env to load() "
+                        "or call set_env() first"
+                    )
+                replay_buffer_kwargs["env"] = self.env
+            self.replay_buffer = self.replay_buffer_class(
+                self.buffer_size,
+                self.observation_space,
+                self.action_space,
+                device=self.device,
+                n_envs=self.n_envs,
+                optimize_memory_usage=self.optimize_memory_usage,
+                **replay_buffer_kwargs,
+            )
+            self._replay_buffer_deferred = False
         return self.__dict__.get("_replay_buffer")
 
     @replay_buffer.setter
     def replay_buffer(self, replay_buffer: ReplayBuffer | None) -> None:
         self.__dict__["_replay_buffer"] = replay_buffer
 
-    def _materialize_replay_buffer(self) -> None:
-        """Replace the stand-in by a replay buffer of ``buffer_size``, built as SB3 builds it."""
-        replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
-        assert self.replay_buffer_class is not None, "_setup_model() chooses the class before any buffer exists"
-        if issubclass(self.replay_buffer_class, HerReplayBuffer):
-            if self.env is None:
-                raise ValueError(
-                    "replay_buffer_class=HerReplayBuffer needs an environment to build its buffer: pass env to load() "
-                    "or call set_env() first"
-                )
-            replay_buffer_kwargs["env"] = self.env
-        self.replay_buffer = self.replay_buffer_class(
-            self.buffer_size,
-            self.observation_space,
-            self.action_space,
-            device=self.device,
-            n_envs=self.n_envs,
-            optimize_memory_usage=self.optimize_memory_usage,
-            **replay_buffer_kwargs,
-        )
-        self._replay_buffer_deferred = False
-
     def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
         self._replay_buffer_deferred = False  # the loaded buffer takes the stand-in's place
         super().load_replay_buffer(path, truncate_last_traj)
-
-    # --- alpha ---------------------------------------------------------------------------------------------------
 
     def _setup_ent_coef(self) -> None:
         """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at."""
@@ -407,8 +401,6 @@ class SAP(OffPolicyAlgorithm):
         self.policy.ent_coef_tensor.copy_(clamped.exp().squeeze(0))
         return moved
 
-    # --- acting and collecting -----------------------------------------------------------------------------------
-
     def _sample_action(
         self, learning_starts: int, action_noise: ActionNoise | None = None, n_envs: int = 1
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -450,8 +442,6 @@ class SAP(OffPolicyAlgorithm):
         for info in infos:
             check_finite("terminal observation", info.get("terminal_observation"), self.num_timesteps)
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-
-    # --- learning ------------------------------------------------------------------------------------------------
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.set_training_mode(True)
@@ -602,8 +592,6 @@ class SAP(OffPolicyAlgorithm):
             self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
             self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
             self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
-
-    # --- saving and loading --------------------------------------------------------------------------------------
 
     def set_parameters(
         self,
