@@ -14,12 +14,7 @@ from sb3_sap.hyperparams import HYPERPARAMS_PATH
 from sb3_sap.sap.policies import POLICY_SETTINGS
 from sb3_sap.sap.sap import SAP
 
-NET_ARCH = {
-    "small": [64, 64],
-    "medium": [256, 256],
-    "big": [400, 300],
-    "paper": [400, 300, 300],
-}
+NET_ARCH = {"small": [64, 64], "medium": [256, 256], "big": [400, 300], "paper": [400, 300, 300]}
 
 
 def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:

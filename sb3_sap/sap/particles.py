@@ -39,12 +39,10 @@ def project_to_box(means: th.Tensor, bound: float = 1.0) -> th.Tensor:
 
 def sequential_resample(means: th.Tensor, candidates: th.Tensor, d_min: float) -> tuple[th.Tensor, th.Tensor]:
     """
-    Eq. 9 with the authors' sweep: visited in order, a particle closer than ``d_min`` (Euclidean, as the paper states)
-    to any other of the current set is replaced by its candidate, and compared at its new place afterwards, so of a
-    close pair only one is moved.
+    Eq. 9 with the authors' sweep: visited in order, a mean ``(N, D)`` closer than ``d_min`` (Euclidean, as the paper
+    states) to any other of the current set is replaced by its candidate ``(N, D)``, and compared at its new place
+    afterwards, so of a close pair only one is moved.
 
-    :param means: particle means, shape ``(N, D)``
-    :param candidates: one fresh mean per particle, shape ``(N, D)``
     :return: the new means and the boolean mask of the resampled particles
     """
     means = means.clone()
@@ -131,12 +129,10 @@ class ActionParticles(nn.Module):
         self, target: bool = False, noise: th.Tensor | None = None, n_sets: int | None = None
     ) -> tuple[th.Tensor, th.Tensor]:
         """
-        Draw one action per particle, ``clip(mu_i + sigma_i * eps_i, -1, 1)``; the clip stops the gradient where it is
-        active. One draw serves a whole minibatch, as in the authors' code, unless ``n_sets`` asks for independent ones.
+        Draw one action per particle (of the ``target`` copies, or the online ones), ``clip(mu_i + sigma_i * eps_i,
+        -1, 1)``, whose clip stops the gradient where it is active. One draw ``(N, D)`` serves a whole minibatch, as in
+        the authors' code; ``n_sets`` draws ``(n_sets, N, D)`` independent ones. eps is ``noise``, or drawn.
 
-        :param target: sample the target particles instead of the online ones
-        :param noise: eps to use, shape ``(N, D)`` or ``(n_sets, N, D)``; drawn from N(0, I) when None
-        :param n_sets: draw this many independent sets, shape ``(n_sets, N, D)``; None: one set, ``(N, D)``
         :return: the actions and the eps used, both of the same shape
         """
         means, stds = (self.target_means, self.target_stds) if target else (self.means, self.stds)

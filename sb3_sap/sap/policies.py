@@ -55,10 +55,7 @@ class ParticleCritic(BaseModel):
         n_critics: int = 1,
     ) -> None:
         super().__init__(
-            observation_space,
-            action_space,
-            features_extractor=features_extractor,
-            normalize_images=normalize_images,
+            observation_space, action_space, features_extractor=features_extractor, normalize_images=normalize_images
         )
         if len(net_arch) < 1:
             raise ValueError("net_arch must have at least one hidden layer for SAP's critic, got []")
@@ -101,11 +98,8 @@ class ParticleCritic(BaseModel):
         )
 
     def q_particles(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """
-        :param features: extracted features, shape ``(B, F)``
-        :param particles: actions shared by all states, shape ``(N, D)``, or a set per state, ``(B, N, D)``
-        :return: Q-values of every state at every particle, shape ``(n_critics, B, N)``
-        """
+        """:return: Q-values ``(n_critics, B, N)`` of features ``(B, F)`` at particles shared by all states ``(N, D)``, or
+        at a set per state ``(B, N, D)``"""
         return th.stack(
             [
                 head(state_layer(features).unsqueeze(1) + per_state(action_layer(particles))).squeeze(-1)
