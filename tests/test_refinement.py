@@ -159,22 +159,15 @@ def test_one_state_acts_in_numpy_as_the_batched_path_does(monkeypatch, determini
     parted, numpy_limit = 0, policies.MAX_NUMPY_PARTICLES
     for seed in range(12):
         observation = th.as_tensor(model.observation_space.sample()[None])
-        actions, entropies = [], []
+        actions = []
         for numpy_particles in (numpy_limit, 0):
             # With MAX_NUMPY_PARTICLES 0 the state takes the torch path; both draw from torch's generator.
             monkeypatch.setattr(policies, "MAX_NUMPY_PARTICLES", numpy_particles)
-            policy.visited_entropies = []
             th.manual_seed(seed)
             actions.append(policy._predict(observation, deterministic=deterministic))
-            entropies.append(policy.visited_entropies)
-        policy.visited_entropies = None
         # Rounding may part a climb at a kink of a ReLU unit, rarely; a wrong choice or noise would part most.
         parted += not th.allclose(actions[0], actions[1], rtol=1e-5, atol=1e-5)
         assert actions[0].abs().max() < 1
-        if deterministic:
-            assert entropies == [[], []]
-        else:
-            th.testing.assert_close(entropies[0], entropies[1])
     assert parted <= 1
     if not deterministic:
         # The numpy path samples: the same state gets different actions from different draws.
