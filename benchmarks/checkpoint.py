@@ -293,14 +293,18 @@ class RunCheckpoint(BaseCallback):
             start = time.perf_counter()
             write_checkpoint(self.options.directory, self.model, self.callbacks, self.extra())
             self.seconds += time.perf_counter() - start
-            write_progress(self.options, self.record(), self.callbacks)
+            logs = {Path(output.file.name).name: read_handle(output.file) for output in csv_formats(self.model)}
+            write_progress(self.options, self.record(), self.callbacks, logs.get("progress.csv"))
 
     def _on_step(self) -> bool:
         return True
 
 
-def write_progress(options: CheckpointOptions, record: dict[str, Any], callbacks: list[BaseCallback]) -> None:
-    """Write a running run's record and its evaluations so far, each file replaced whole, and into its study."""
+def write_progress(
+    options: CheckpointOptions, record: dict[str, Any], callbacks: list[BaseCallback], progress: str | None = None
+) -> None:
+    """Write a running run's record and its evaluations so far, each file replaced whole, and into its study with
+    its SB3 log so far (``progress``)."""
     evaluations = [npz_bytes(callback) for callback in eval_callbacks(callbacks) if callback.evaluations_timesteps]
     if options.progress_folder is not None:
         options.progress_folder.mkdir(parents=True, exist_ok=True)
@@ -310,7 +314,7 @@ def write_progress(options: CheckpointOptions, record: dict[str, Any], callbacks
     if options.study is not None:
         from benchmarks.study import add_run
 
-        add_run(options.study, record, evaluations[0] if evaluations else None)
+        add_run(options.study, record, evaluations[0] if evaluations else None, progress.encode() if progress else None)
 
 
 def npz_bytes(callback: EvalCallback) -> bytes:

@@ -115,6 +115,43 @@ def long_run_curves(groups: Groups, envs: list[str], path: Path) -> None:
     save_figure(fig, path, runs, shade="none, one line per run")
 
 
+# What a long run's training log shows beside its returns: SAP's and SAC's critic loss and alpha, SAP's Q and bounds.
+LONG_RUN_DIAGNOSTICS = (
+    ("train/critic_loss", "critic loss (log)", ("sap", "sac"), True),
+    ("train/ent_coef", "alpha (log)", ("sap", "sac"), True),
+    ("train/q_mean", "SAP: mean Q of the batch", ("sap",), False),
+    ("train/particle_on_bound", "SAP: particles with a mean on a bound", ("sap",), False),
+)
+
+
+def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
+    """A long run's training log over its steps (one point per logged episode): what to read where its returns fall."""
+    runs = [run for folder in ("sap", "sac") for run in groups.get((folder, env_id), []) if run.progress() is not None]
+    if not runs:
+        return []
+    fig, axes = plt.subplots(1, 1 + len(LONG_RUN_DIAGNOSTICS), figsize=(4.2 * (1 + len(LONG_RUN_DIAGNOSTICS)), 3.4))
+    colors = {"sap": "tab:blue", "sac": "tab:orange"}
+    for run in runs:
+        folder, name = run.record["folder"], f"{label(run.record['folder'])}, seed {run.record['seed']}"
+        axes[0].plot(run.timesteps, run.returns, color=colors[folder], label=name)
+        progress = run.progress()
+        assert progress is not None
+        for ax, (key, title, folders, log) in zip(axes[1:], LONG_RUN_DIAGNOSTICS, strict=True):
+            if folder in folders and key in progress:
+                rows = progress[["time/total_timesteps", key]].dropna()
+                ax.plot(rows["time/total_timesteps"], rows[key], color=colors[folder], linewidth=0.8)
+                ax.set_yscale("log" if log else "linear")
+            ax.set_title(title, fontsize=9)
+    axes[0].set_title(f"evaluation return, {env_id}", fontsize=9)
+    axes[0].legend(fontsize=7)
+    for ax in axes:
+        ax.set_xlabel("environment steps", fontsize=8)
+        ax.tick_params(labelsize=7)
+    fig.tight_layout()
+    save_figure(fig, path, runs, shade="none, one line per run")
+    return runs
+
+
 def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
     """Fig. 1: mean distance between particles and close pairs (% of pairs) over training."""
     folders = [folder for folder, env in groups if env == env_id and folder.startswith("sap")]

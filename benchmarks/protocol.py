@@ -37,14 +37,10 @@ BUDGET_RULE = (
     "Below a task's n_timesteps, every off-policy algorithm's learning_starts (and SAP's warmup_steps) is capped at "
     f"1/{LEARNING_STARTS_FRACTION} of the budget"
 )
-# The short protocol of the committed records: seeds and budget per task, the SAP variants on HalfCheetah-v4.
-PROTOCOL: dict[str, dict[str, Any]] = {
-    "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": None, "variants": ()},
-    "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": ()},
-    CHEETAH: {"seeds": AUTHORS_SEEDS[:3], "budget": 50_000, "variants": tuple(v for v in VARIANTS if v != "default")},
-}
-# The suite that SAP's defaults answer to (its reach across tasks): each task's budget; seeds as the short protocol's.
-SUITE = {
+# The tasks, each with its budget (None: its entry's n_timesteps). The suite that SAP's defaults answer to is the
+# seven MuJoCo tasks (its studies: seeds 0, 10 and 20, and the held-out 30 and 40).
+TASKS: dict[str, int | None] = {
+    "Pendulum-v1": None,
     CHEETAH: 50_000,
     "Hopper-v4": 50_000,
     "Walker2d-v4": 50_000,
@@ -53,11 +49,13 @@ SUITE = {
     "InvertedDoublePendulum-v4": 50_000,
     "Reacher-v4": 20_000,
 }
-# The paper's own protocol, which benchmarks/results/cost.md prices: 1M steps, the authors' five seeds, these tasks
-# for every algorithm, HalfCheetah-v4 alone for the variants.
-PAPER_STEPS = 1_000_000
-PAPER_TASKS = ("Swimmer-v4", CHEETAH)
-PAPER_VARIANTS = tuple(v for v in VARIANTS if v != "default")
+SUITE: dict[str, int] = {task: budget for task, budget in TASKS.items() if budget is not None}
+# The paper study's protocol: its tasks' seeds and the SAP variants of Figs. 2 and 3a/b on HalfCheetah-v4.
+PROTOCOL: dict[str, dict[str, Any]] = {
+    "Pendulum-v1": {"seeds": AUTHORS_SEEDS, "budget": TASKS["Pendulum-v1"], "variants": ()},
+    "Swimmer-v4": {"seeds": AUTHORS_SEEDS[:3], "budget": TASKS["Swimmer-v4"], "variants": ()},
+    CHEETAH: {"seeds": AUTHORS_SEEDS[:3], "budget": TASKS[CHEETAH], "variants": tuple(v for v in VARIANTS if v != "default")},
+}
 
 
 def warm_up_cap(budget: int) -> int:

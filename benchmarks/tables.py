@@ -16,7 +16,7 @@ from stable_baselines3 import DDPG, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 
 from benchmarks.common import RESULTS, shown
-from benchmarks.figures import iqm_and_mean, long_run_curves
+from benchmarks.figures import iqm_and_mean, long_run_curves, long_run_diagnostics
 from benchmarks.protocol import (
     BUDGET_RULE,
     CHEETAH,
@@ -25,12 +25,7 @@ from benchmarks.records import Run, describe, label, load_runs, random_score
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 
-RATIO = 0.9  # the bar of the comparison with SAC: SAP's mean over seeds at least this times SAC's
-# Where sap.yml's values for a task come from: its default entry was tuned on HalfCheetah-v4 (benchmarks/results/
-# tuning.md), its alpha rule (learned) chosen on Swimmer-v4 (swimmer.md).
-TUNED_ON = {CHEETAH: "tuned on this task", "Swimmer-v4": "default entry, its alpha rule chosen on this task"}
-AUTHORS_ENTRY = "HalfCheetah-v4"  # of hyperparams/sap_paper.yml: the authors' HalfCheetah settings
-DIAGNOSTICS = ("train/q_mean", "train/policy_entropy", "train/particle_on_bound", "train/particle_mean_rms")
+RATIO = 0.9  # the suite's bar: SAP's normalised score on each task at least this
 # Kang, Lee and Oh, IROS 2019, Table I: pi, Q, V, total (None: the paper has no such network).
 PAPER_PARAMETERS = {
     "SAP": (1_536, 220_201, None, 221_737),
@@ -226,4 +221,7 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
     if out is not None:
         lines += ["", "![Learning curves](curves.png)"]
         long_run_curves(groups, envs, out / records / "curves.png")
+        for env_id in envs:
+            if long_run_diagnostics(groups, env_id, out / records / f"diagnostics_{env_id}.png"):
+                lines += ["", f"![Training log, {env_id}](diagnostics_{env_id}.png)"]
     return lines

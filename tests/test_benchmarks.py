@@ -536,6 +536,7 @@ def test_a_stopped_run_resumes_with_the_evaluations_of_a_run_never_stopped(env_i
     ((name, row),) = study.read_runs(options.study).items()
     assert row["status"] == "running" and row["timesteps"] == 2 * freq and row["resumes"] == 1
     assert study.read_evaluations(options.study)[name][0].tolist() == [freq, 2 * freq]
+    assert study.read_log(options.study, name) is not None
 
 
 def test_a_checkpoint_cut_short_leaves_the_previous_one(tmp_path, monkeypatch):
