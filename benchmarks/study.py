@@ -31,7 +31,7 @@ EVALUATION_COLUMNS = ["run", "timesteps", "mean_return", "std_return"]
 INTEGERS = {"seed", "budget", "eval_freq", "eval_episodes", "n_timesteps", "timesteps", "resumes"}
 STRINGS = {"run", "algo", "env_id", "status", "commit", "machine", "folder", "variant", "command", "host"}
 STRINGS |= {"finished_at", "updated_at"}
-# The record's own RECORD file and the bytes of its files are not columns.
+# The bytes of a run's files are not a column.
 LEFT_OUT = {"files"}
 
 
