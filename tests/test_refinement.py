@@ -227,6 +227,33 @@ def test_the_policy_refines_the_chosen_particle():
     assert not th.allclose(stochastic, sampled)
 
 
+def test_the_logged_refinement_gain_is_what_acting_adds_to_q():
+    model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.2))
+    # The slow reference: each of the batch's spread states alone, its best particle by a loop over the particles, the
+    # plain-float climb from it, and Q's rise.
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(64)]))
+    states = observations[:: 64 // 8][:8]
+    policy, gains = model.policy, []
+    for state in states:
+        with th.no_grad():
+            features = policy.critic.extract_features(state[None], policy.critic.features_extractor)
+
+            def q(actions: th.Tensor, features=features) -> th.Tensor:
+                return policy.critic.q_actions(features, actions.float()).mean(dim=0).double()
+
+            values = [float(q(mean[None].double())[0]) for mean in policy.particles.means]
+        best = max(range(len(values)), key=values.__getitem__)
+        refined = reference_refinement(q, policy.particles.means[best].tolist(), 5, 0.2)
+        gains.append(float(q(th.tensor([refined], dtype=th.float64))[0]) - values[best])
+    gain = model._refine_gain(observations)["refine_gain"]
+    assert float(gain) == pytest.approx(float(np.mean(gains)), abs=1e-4) and float(gain) >= 0
+    # The particle step logs it, and only with refinement.
+    model.learn(200)
+    assert "train/refine_gain" in model.logger.name_to_value
+    unrefined = small_model(policy_kwargs=dict(refine_steps=0))
+    assert unrefined._refine_gain(observations) == {}
+
+
 def test_refinement_settings_are_the_policys_and_are_checked():
     model = small_model(policy_kwargs=dict(net_arch=[32], refine_steps=3))
     assert model.policy.refine_steps == 3 and model.policy.refine_step_size == 0.1

@@ -45,6 +45,7 @@ from sb3_sap.sap.policies import (
     soft_value,
     softmax_entropy,
 )
+from sb3_sap.sap.refinement import refine_actions
 
 SelfSAP = TypeVar("SelfSAP", bound="SAP")
 
@@ -539,6 +540,7 @@ class SAP(OffPolicyAlgorithm):
         if self.particle_update == "none":
             n_resampled = th.zeros((), dtype=th.long, device=self.device)
             self._particle_diagnostics = {**self.particles.diagnostics(self.d_min_), "n_resampled": n_resampled}
+            self._particle_diagnostics |= self._refine_gain(observations)
             return
         diagnostics: dict[str, th.Tensor] = {}
         self.particles.optimizer.zero_grad()
@@ -550,8 +552,22 @@ class SAP(OffPolicyAlgorithm):
 
         diagnostics.update(self.particles.diagnostics(self.d_min_))
         diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min_)
-        self._particle_diagnostics = diagnostics
+        self._particle_diagnostics = diagnostics | self._refine_gain(observations)
         self.particles.update_targets_(self.tau)
+
+    def _refine_gain(self, observations: PyTorchObs) -> dict[str, th.Tensor]:
+        """:return: what acting's refinement adds to the mean Q of the best particle, on ``ENTROPY_STATES`` of the batch's
+        states (``refine_gain``; nothing without refinement)"""
+        if self.policy.refine_steps == 0:
+            return {}
+        with th.no_grad():
+            states = spread_states(observations, ENTROPY_STATES)
+            features = self.critic.extract_features(states, self.critic.features_extractor)
+            means = self.particles.means.detach()
+            q_best, index = self.critic.q_particles(features, means).mean(dim=0).max(dim=1)
+        q_and_gradient = self.critic.mean_q_and_gradient(features)
+        refined = refine_actions(q_and_gradient, means[index], self.policy.refine_steps, self.policy.refine_step_size)
+        return {"refine_gain": (q_and_gradient(refined)[0] - q_best).mean()}
 
     def _record(self, stats: dict[str, list[th.Tensor]]) -> None:
         """Log a ``train`` call: the critic, alpha, and the particles' diagnostics (the paper's Fig. 1 among them)."""
@@ -592,6 +608,8 @@ class SAP(OffPolicyAlgorithm):
             self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
             self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
             self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
+            if "refine_gain" in diagnostics:
+                self.logger.record("train/refine_gain", diagnostics["refine_gain"])
 
     def set_parameters(
         self,
