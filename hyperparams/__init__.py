@@ -31,14 +31,16 @@ def load_hyperparams(env_id: str, path: Path = HYPERPARAMS_PATH) -> dict[str, An
 
 def parse_policy_kwargs(params: dict[str, Any]) -> dict[str, Any]:
     """
-    rl-zoo3 writes ``policy_kwargs`` as a Python expression (``"dict(net_arch=[64, 64])"``); evaluate it,
-    with no builtins but ``dict``, in place.
+    rl-zoo3 writes ``policy_kwargs`` as a Python expression (``"dict(net_arch=[64, 64], activation_fn=nn.Tanh)"``);
+    evaluate it, with no builtins but ``dict`` and ``torch.nn`` as ``nn`` (as rl-zoo3 has them), in place.
 
     :param params: one entry of an rl-zoo3 hyperparameter file
     :return: the same dict
     """
     if isinstance(params.get("policy_kwargs"), str):
-        params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict})
+        from torch import nn
+
+        params["policy_kwargs"] = eval(params["policy_kwargs"], {"__builtins__": {}, "dict": dict, "nn": nn})
     return params
 
 

@@ -345,6 +345,19 @@ def test_variants_map_to_folders():
     assert [spec.folder for spec in specs] == ["sap", "sap-n128", "sap-n16"]
 
 
+def test_a_top_level_policy_setting_folds_into_an_entry_that_names_a_module():
+    from torch import nn
+
+    from benchmarks.training import fold_policy_settings
+
+    hyperparams = {"n_particles": 16, "policy_kwargs": "dict(net_arch=[8], activation_fn=nn.Tanh)"}
+    fold_policy_settings(hyperparams)
+    assert hyperparams == {"policy_kwargs": {"net_arch": [8], "activation_fn": nn.Tanh, "n_particles": 16}}
+    plain = {"n_particles": 16, "policy_kwargs": "dict(net_arch=[8])"}
+    fold_policy_settings(plain)
+    assert plain == {"policy_kwargs": "dict(net_arch=[8], n_particles=16)"}
+
+
 def test_params_table_counts_the_models():
     counts = tables.parameter_counts()
     models = {name: model for name, (_, model) in tables.table_models().items()}
