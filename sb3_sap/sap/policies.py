@@ -320,8 +320,10 @@ class ActionParticlePolicy(BasePolicy):
         return data
 
     def particle_q_values(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """:return: the Q-values ``(B, N)`` that the policy acts on, the mean over the critics, of features ``(B, F)`` at
-        particles ``(N, D)``, differentiable in the particles"""
+        """
+        :return: the Q-values ``(B, N)`` that the policy acts on, the mean over the critics, of features ``(B, F)`` at
+            particles ``(N, D)``, differentiable in the particles
+        """
         return self.critic.q_particles(features, particles).mean(dim=0)
 
     def forward(self, obs: PyTorchObs, deterministic: bool = False) -> th.Tensor:

@@ -370,8 +370,10 @@ class SAP(OffPolicyAlgorithm):
 
     @th.no_grad()
     def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
-        """:return: the mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
-        draw of the particles, over a batch of observations: what ``ent_coef="auto"`` drives to ``target_entropy``"""
+        """
+        :return: the mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
+            draw of the particles, over a batch of observations: what ``ent_coef="auto"`` drives to ``target_entropy``
+        """
         self._entropy_evaluator.sync()
         features = self.critic.extract_features(observations, self.critic.features_extractor)
         actions, _ = self.particles.sample()
