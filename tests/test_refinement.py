@@ -36,6 +36,9 @@ def reference_refinement(q_function, action: list[float], n_steps: int, step_siz
     for _ in range(n_steps):
         g = gradient(action)
         norm = sum(x * x for x in g) ** 0.5
+        if norm == 0:  # a flat Q: no direction, the step is refused
+            step /= 2
+            continue
         candidate = [min(1.0, max(-1.0, a + step * x / norm)) for a, x in zip(action, g, strict=True)]
         if q(candidate) > q(action):
             action = candidate
@@ -229,29 +232,25 @@ def test_the_policy_refines_the_chosen_particle():
 
 def test_the_logged_refinement_gain_is_what_acting_adds_to_q():
     model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.2))
-    # The slow reference: each of the batch's spread states alone, its best particle by a loop over the particles, the
-    # plain-float climb from it, and Q's rise.
+    model.observation_space.seed(0)
+    # The reference: each of the batch's spread states alone, its best particle by a loop over the particles, the climb
+    # from it (refine_actions, tied to a plain loop above), and Q's rise, averaged.
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(64)]))
-    states = observations[:: 64 // 8][:8]
     policy, gains = model.policy, []
-    for state in states:
+    for state in observations[:: 64 // 8][:8]:
         with th.no_grad():
             features = policy.critic.extract_features(state[None], policy.critic.features_extractor)
-
-            def q(actions: th.Tensor, features=features) -> th.Tensor:
-                return policy.critic.q_actions(features, actions.float()).mean(dim=0).double()
-
-            values = [float(q(mean[None].double())[0]) for mean in policy.particles.means]
+            values = [float(policy.critic.q_actions(features, mean[None]).mean()) for mean in policy.particles.means]
         best = max(range(len(values)), key=values.__getitem__)
-        refined = reference_refinement(q, policy.particles.means[best].tolist(), 5, 0.2)
-        gains.append(float(q(th.tensor([refined], dtype=th.float64))[0]) - values[best])
+        q_and_gradient = autograd_q_and_gradient(lambda actions, f=features: policy.critic.q_actions(f, actions).mean(dim=0))
+        refined = refine_actions(q_and_gradient, policy.particles.means[best][None].detach(), 5, 0.2)
+        gains.append(float(q_and_gradient(refined)[0][0]) - values[best])
     gain = model._refine_gain(observations)["refine_gain"]
-    assert float(gain) == pytest.approx(float(np.mean(gains)), abs=1e-4) and float(gain) >= 0
+    assert float(gain) == pytest.approx(float(np.mean(gains)), abs=1e-5) and float(gain) >= 0
     # The particle step logs it, and only with refinement.
     model.learn(200)
     assert "train/refine_gain" in model.logger.name_to_value
-    unrefined = small_model(policy_kwargs=dict(refine_steps=0))
-    assert unrefined._refine_gain(observations) == {}
+    assert small_model(policy_kwargs=dict(refine_steps=0))._refine_gain(observations) == {}
 
 
 def test_refinement_settings_are_the_policys_and_are_checked():
