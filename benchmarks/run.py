@@ -1,4 +1,4 @@
-"""A grid of training runs through rl-zoo3's training code, with records in rl-zoo3's log layout.
+"""A grid of training runs through rl-zoo3's training code, each run into a study's tables.
 
 Usage: ``python -m benchmarks.run --algos sap sac --envs HalfCheetah-v4 --seeds 0 10 20 --budget 50000 --study suite``
 
@@ -35,7 +35,7 @@ from tqdm.auto import tqdm
 from benchmarks.checkpoint import DEFAULT_DIRECTORY, SPEC, CheckpointOptions
 from benchmarks.common import command_line
 from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
-from benchmarks.study import add_run, read_runs, study_folder
+from benchmarks.study import add_run, read_runs, run_id, study_folder
 from benchmarks.training import RECORD, RunSpec, execute, file_config
 
 # Where the runs' own folders go, by study, outside the checkout.
@@ -101,7 +101,8 @@ class Summary:
 
 
 def run_name(spec: RunSpec) -> str:
-    return f"{spec.folder}_{spec.env_id}_seed{spec.seed}"
+    """:return: the run's name, in its study and for its checkpoints"""
+    return run_id(spec.settings())
 
 
 def crash_path(log_folder: Path, spec: RunSpec) -> Path:
