@@ -126,7 +126,9 @@ LONG_RUN_DIAGNOSTICS = (
 
 def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
     """A long run's training log over its steps (one point per logged episode): what to read where its returns fall."""
-    runs = [run for folder in ("sap", "sac") for run in groups.get((folder, env_id), []) if run.progress() is not None]
+    # Each run's log read once: it comes out of the study's archive.
+    logs = {id(run): (run, run.progress()) for folder in ("sap", "sac") for run in groups.get((folder, env_id), [])}
+    runs = [run for run, progress in logs.values() if progress is not None]
     if not runs:
         return []
     fig, axes = plt.subplots(1, 1 + len(LONG_RUN_DIAGNOSTICS), figsize=(4.2 * (1 + len(LONG_RUN_DIAGNOSTICS)), 3.4))
@@ -134,7 +136,7 @@ def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
     for run in runs:
         folder, name = run.record["folder"], f"{label(run.record['folder'])}, seed {run.record['seed']}"
         axes[0].plot(run.timesteps, run.returns, color=colors[folder], label=name)
-        progress = run.progress()
+        progress = logs[id(run)][1]
         assert progress is not None
         for ax, (key, title, folders, log) in zip(axes[1:], LONG_RUN_DIAGNOSTICS, strict=True):
             if folder in folders and key in progress:
