@@ -366,12 +366,8 @@ def fast_path_variants() -> dict[str, Callable[[], contextlib.AbstractContextMan
             for owner, name, value in saved:
                 setattr(owner, name, value)
 
-    def reference_q(self: Any, features: th.Tensor, actions: th.Tensor) -> th.Tensor:
-        return self.critic.q_particles(features, actions)
-
     return {
         "all fast paths (the defaults)": contextlib.nullcontext,
-        "float32 evaluator -> critic.q_particles": lambda: patched((fast.ParticleQEvaluator, "_float32", reference_q)),
         "acting in numpy -> torch": lambda: patched((fast.CriticArrays, "applies", lambda self, rows: False)),
     }
 

@@ -1,5 +1,7 @@
 """Each fast path of the soft target computes the same function as the reference path."""
 
+from copy import deepcopy
+
 import pytest
 import torch as th
 from conftest import sap_kwargs
@@ -93,19 +95,25 @@ def test_bf16_copy_is_refreshed_by_every_polyak_update():
 
 
 @pytest.mark.parametrize("n_critics", [1, 2])
-def test_float32_evaluator_is_bitwise_the_reference_q(n_critics):
-    from sb3_sap.sap.fast import ParticleQEvaluator
-
+def test_in_place_relu_gives_the_values_and_gradients_of_plain_relu(n_critics):
+    """The critic rectifies in place; the same network with ordinary ReLUs gives the same Q and the same gradients, in
+    the weights and in the actions (autograd would fail, not differ, if a rectified tensor were needed unchanged)."""
     model = trained_model(policy_kwargs=dict(net_arch=[40, 30, 20], n_critics=n_critics))
-    evaluator = ParticleQEvaluator(model.critic)
+    plain = deepcopy(model.critic)
+    relus = [module for module in plain.heads.modules() if isinstance(module, th.nn.ReLU)]
+    assert relus and all(relu.inplace for relu in relus)
+    for relu in relus:
+        relu.inplace = False
     features = th.randn(17, 1)
-    particles = th.rand(16, 1) * 2 - 1
-    with th.no_grad():
-        expected = model.critic.q_particles(features, particles)
-        for _ in range(2):  # the second call reuses the workspaces
-            assert th.equal(evaluator(features, particles), expected)
-        # Another batch size gets new workspaces, and is still exact.
-        assert th.equal(evaluator(features[:5], particles), model.critic.q_particles(features[:5], particles))
+    results = []
+    for critic in (model.critic, plain):
+        particles = (th.rand(17, 16, 1, generator=th.Generator().manual_seed(0)) * 2 - 1).requires_grad_(True)
+        critic.zero_grad()
+        q_values = critic.q_particles(features, particles)
+        q_values.square().sum().backward()
+        results.append([q_values.detach(), particles.grad, *(parameter.grad for parameter in critic.parameters())])
+    for ours, reference in zip(*results, strict=True):
+        assert th.equal(ours, reference)
 
 
 @pytest.mark.parametrize("block_bytes", [1, 4096, 1 << 30])

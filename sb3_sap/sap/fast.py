@@ -2,7 +2,7 @@
 SAP's fast paths, each tied by a test to the reference it computes:
 
 - :class:`ParticleQEvaluator`: ``ParticleCritic.q_particles`` without autograd, where SAP spends its time (the soft
-  target's B x N rows at every gradient step), in float32 into buffers kept between calls, or in bfloat16.
+  target's B x N rows at every gradient step), in bfloat16 on a CPU with AMX or a CUDA device.
 - :class:`CriticArrays`, :class:`NumpyMeanQ`, :func:`refine_action`: acting on one state in numpy, where a torch
   operation's fixed cost is most of the time (``refinement.refine_actions`` is the reference).
 """
@@ -78,8 +78,7 @@ class ParticleQEvaluator:
     """
     ``critic.q_particles(features, particles)`` without autograd, the float32 ``(n_critics, B, N)`` Q-values.
 
-    - ``"float32"``: the reference's kernels in its order, bit for bit, each B x N activation in a buffer kept between
-      calls (on the CPU a fresh tensor of that size costs as much as the product that fills it).
+    - ``"float32"``: the reference itself.
     - ``"bfloat16"``: the hidden products on a bfloat16 copy of the weights, refreshed by :meth:`sync` (Q within about
       0.1%). The first layer is added and rectified in float32 before the cast, and the last layer runs in float32:
       a bfloat16 output would round Q itself to 8 significant bits.
@@ -122,7 +121,7 @@ class ParticleQEvaluator:
     def __call__(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         """Q-values as ``ParticleCritic.q_particles`` computes them, in a new tensor."""
         if self.precision == "float32":
-            return self._float32(features, particles)
+            return self.critic.q_particles(features, particles)
         return self._bfloat16(features, particles)
 
     def __getstate__(self) -> dict:
@@ -139,28 +138,6 @@ class ParticleQEvaluator:
         ):
             buffer = self._workspaces[name] = th.empty(shape, dtype=dtype, device=device)
         return buffer
-
-    def _float32(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        n_states, n_particles = features.shape[0], particles.shape[-2]
-        q_values = features.new_empty(self.critic.n_critics, n_states, n_particles)
-        for index, (state_layer, action_layer, head, last) in enumerate(
-            zip(self.critic.state_layers, self.critic.action_layers, self._heads, self._last_layers, strict=True)
-        ):
-            state_part, action_part = state_layer(features), action_layer(particles)
-            first = self._workspace("first", (n_states, n_particles, state_part.shape[1]), features.dtype, features.device)
-            hidden = th.add(state_part.unsqueeze(1), per_state(action_part), out=first).view(n_states * n_particles, -1)
-            for position, module in enumerate(head[:-1]):
-                if isinstance(module, nn.Linear):
-                    shape = (hidden.shape[0], module.out_features)
-                    output = self._workspace(f"linear{position}", shape, hidden.dtype, hidden.device)
-                    # The kernel that nn.Linear itself runs on a 2-D input with a bias.
-                    hidden = th.addmm(module.bias, hidden, module.weight.t(), out=output)
-                elif isinstance(module, nn.ReLU):
-                    hidden = hidden.relu_()
-                else:
-                    hidden = module(hidden)
-            q_values[index] = th.addmm(last.bias, hidden, last.weight.t()).view(n_states, n_particles)
-        return q_values
 
     def _bfloat16(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
         q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[-2])

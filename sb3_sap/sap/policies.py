@@ -21,7 +21,7 @@ from stable_baselines3.common.type_aliases import PyTorchObs, Schedule
 from torch import nn
 
 from sb3_sap.sap.checks import non_finite
-from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, ParticleQEvaluator, per_state, refine_action
+from sb3_sap.sap.fast import CriticArrays, NumpyMeanQ, per_state, refine_action
 from sb3_sap.sap.particles import ActionParticles
 from sb3_sap.sap.refinement import QAndGradient, autograd_q_and_gradient, refine_actions
 
@@ -76,6 +76,11 @@ class ParticleCritic(BaseModel):
             self.state_layers.append(state_layer)
             self.action_layers.append(action_layer)
             self.heads.append(nn.Sequential(activation_fn(), *create_mlp(net_arch[0], 1, net_arch[1:], activation_fn)))
+        # Each ReLU rectifies the fresh output of a sum or a Linear, which nothing else holds: in place, a B x N
+        # activation is not allocated again (on the CPU a fresh tensor of that size costs about the product that fills it).
+        for module in self.heads.modules():
+            if isinstance(module, nn.ReLU):
+                module.inplace = True
 
     def forward(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
         """:return: one ``(B, 1)`` tensor of Q-values per critic, for one action ``(B, D)`` per observation"""
@@ -285,8 +290,6 @@ class ActionParticlePolicy(BasePolicy):
         # its log, which is learned: the log travels too, as exp and log do not undo each other to the bit.
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
         self.register_buffer("log_ent_coef_tensor", th.tensor(math.log(float(self.ent_coef))))
-        # Acting needs no gradients: the exact values, without a fresh allocation for each large activation.
-        self.q_evaluator = ParticleQEvaluator(self.critic)
         # One state acts on a CPU on numpy views of the critic's weights.
         self.critic_arrays = CriticArrays(self.critic)
 
@@ -378,11 +381,11 @@ class ActionParticlePolicy(BasePolicy):
         if self.refine_steps > 0 and self.n_particles <= MAX_NUMPY_PARTICLES and self.critic_arrays.applies(features):
             return self._act_in_numpy(NumpyMeanQ(self.critic_arrays, features), deterministic)
         if deterministic:
-            index = self.q_evaluator(features, self.particles.means).mean(dim=0).argmax(dim=1)
+            index = self.critic.q_particles(features, self.particles.means).mean(dim=0).argmax(dim=1)
             actions = self.particles.means[index]
         else:
             particle_sets, _ = self.particles.sample(n_sets=features.shape[0])
-            probs = th.softmax(self.q_evaluator(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
+            probs = th.softmax(self.critic.q_particles(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
             actions = particle_sets[th.arange(features.shape[0], device=index.device), index]
         if self.refine_steps == 0:
