@@ -539,23 +539,20 @@ class SAP(OffPolicyAlgorithm):
     def _update_particles(self, observations: PyTorchObs) -> None:
         """One particle step (section IV-B): ascent on ``particle_objective``, the std clip, the projection of the means,
         the resampling and the target particle update; fixed particles only take the diagnostics."""
-        if self.particle_update == "none":
-            n_resampled = th.zeros((), dtype=th.long, device=self.device)
-            self._particle_diagnostics = {**self.particles.diagnostics(self.d_min_), "n_resampled": n_resampled}
-            self._particle_diagnostics |= self._refine_gain(observations)
-            return
+        moving = self.particle_update != "none"
         diagnostics: dict[str, th.Tensor] = {}
-        self.particles.optimizer.zero_grad()
-        objective, diagnostics["policy_entropy"] = self.particle_objective(observations)
-        # Only the particles need gradients: the critic's weight gradients would be wasted work.
-        (-objective).backward(inputs=list(self.particles.parameters()))
-        self.particles.optimizer.step()
-        self.particles.constrain_()
-
+        if moving:
+            self.particles.optimizer.zero_grad()
+            objective, diagnostics["policy_entropy"] = self.particle_objective(observations)
+            # Only the particles need gradients: the critic's weight gradients would be wasted work.
+            (-objective).backward(inputs=list(self.particles.parameters()))
+            self.particles.optimizer.step()
+            self.particles.constrain_()
         diagnostics.update(self.particles.diagnostics(self.d_min_))
         diagnostics["n_resampled"] = self.particles.resample_(self.resampling, self.d_min_)
         self._particle_diagnostics = diagnostics | self._refine_gain(observations)
-        self.particles.update_targets_(self.tau)
+        if moving:
+            self.particles.update_targets_(self.tau)
 
     def _refine_gain(self, observations: PyTorchObs) -> dict[str, th.Tensor]:
         """:return: what acting's refinement adds to the mean Q of the best particle, on ``ENTROPY_STATES`` of the batch's
