@@ -89,27 +89,21 @@ class ParticleQEvaluator:
     def __init__(self, critic: "ParticleCritic", precision: str = "float32") -> None:
         if precision not in ("float32", "bfloat16"):
             raise ValueError(f"precision must be 'float32' or 'bfloat16', got {precision!r}")
-        self.critic = critic
-        # Each head is ReLU, Linear, ..., Linear(-> 1), in a ModuleList that does not say so.
-        self._heads: list[list[nn.Module]] = [list(cast(nn.Sequential, head)) for head in critic.heads]
-        self._last_layers = [cast(nn.Linear, head[-1]) for head in self._heads]
-        self.precision = precision
-        self._workspaces: dict[str, th.Tensor] = {}
-        self._sources: list[th.Tensor] = []
-        self._copies: list[th.Tensor] = []
-        self._hidden_bf16: list[list[tuple[th.Tensor, th.Tensor]]] = []
-        self._fused = precision == "bfloat16" and fused_linear_relu_available(critic.device)
         if precision == "bfloat16" and not critic.relu_heads:
             raise ValueError("target_precision='bfloat16' supports ReLU critics only (activation_fn=nn.ReLU)")
-        if precision == "bfloat16":
-            for modules in self._heads:
-                # The middle Linears of ReLU, Linear, ReLU, ..., Linear(-> 1), each followed by a ReLU.
-                linears = [module for module in modules[1:-1] if isinstance(module, nn.Linear)]
-                layers = [(linear.weight.detach().to(th.bfloat16), linear.bias.detach().to(th.bfloat16)) for linear in linears]
-                for linear, (weight, bias) in zip(linears, layers, strict=True):
-                    self._sources += [linear.weight, linear.bias]
-                    self._copies += [weight, bias]
-                self._hidden_bf16.append(layers)
+        self.critic = critic
+        self.precision = precision
+        self._workspaces: dict[str, th.Tensor] = {}
+        self._fused = precision == "bfloat16" and fused_linear_relu_available(critic.device)
+        linears = critic.head_linears() if precision == "bfloat16" else []
+        self._last_layers = [head[-1] for head in linears]
+        # Per head, the bfloat16 (weight, bias) of each middle Linear, copies of the float32 ``_sources``.
+        self._hidden_bf16 = [
+            [(linear.weight.detach().to(th.bfloat16), linear.bias.detach().to(th.bfloat16)) for linear in head[:-1]]
+            for head in linears
+        ]
+        self._sources = [parameter for head in linears for linear in head[:-1] for parameter in (linear.weight, linear.bias)]
+        self._copies = [copy for layers in self._hidden_bf16 for layer in layers for copy in layer]
 
     @th.no_grad()
     def sync(self) -> None:
@@ -236,7 +230,7 @@ class CriticArrays:
         )
         if self._in_numpy:
             critic = self.critic
-            linears = [[m for m in cast(nn.Sequential, head) if isinstance(m, nn.Linear)] for head in critic.heads]
+            linears = critic.head_linears()
             self.state_layers = [(array(layer.weight), array(layer.bias)) for layer in critic.state_layers]  # type: ignore[arg-type]
             self.action_weights = [array(cast(nn.Linear, layer).weight) for layer in critic.action_layers]
             self.hidden = [

@@ -123,13 +123,17 @@ class ParticleCritic(BaseModel):
             for head in heads
         )
 
+    def head_linears(self) -> list[list[nn.Linear]]:
+        """:return: each head's Linears, for a ReLU critic (:attr:`relu_heads`): all but the last are followed by a ReLU"""
+        return [cast(list[nn.Linear], list(cast(nn.Sequential, head))[1::2]) for head in self.heads]
+
     def mean_q_and_gradient(self, features: th.Tensor) -> QAndGradient:
         """:return: what ``refine_actions`` climbs: Q averaged over the critics, and its gradient in the action, of the
         states' features ``(B, F)``, by hand for a ReLU critic (autograd's graph costs more than the few rows of acting)"""
         if not self.relu_heads:
             return autograd_q_and_gradient(lambda actions: self.q_actions(features, actions).mean(dim=0))
         n_critics = self.n_critics
-        linears = [[cast(nn.Linear, module) for module in list(cast(nn.Sequential, head))[1::2]] for head in self.heads]
+        linears = self.head_linears()
         with th.no_grad():
             # The critics side by side, as batched matrices: (C, B, H) activations, (C, out, in) weights.
             state_part = th.stack([state_layer(features) for state_layer in self.state_layers])
