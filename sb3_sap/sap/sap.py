@@ -450,7 +450,6 @@ class SAP(OffPolicyAlgorithm):
         self.policy.set_training_mode(True)
         self._update_learning_rate([self.critic.optimizer] + ([self.ent_coef_optimizer] if self.ent_coef_optimizer else []))
         update_learning_rate(self.particles.optimizer, self.particle_lr_schedule(self._current_progress_remaining))
-        ent_coef = self.policy.ent_coef_tensor
         if self.log_ent_coef is not None:
             # log alpha may have been set from outside (a user, a callback): bring it inside its bounds first.
             self._apply_log_ent_coef()
@@ -472,7 +471,7 @@ class SAP(OffPolicyAlgorithm):
                 target_q_values, next_q_values = self.soft_target(
                     replay_data.rewards, replay_data.dones, replay_data.next_observations, discounts
                 )
-                stats["target_entropy"].append(softmax_entropy(next_q_values, ent_coef).mean())
+                stats["target_softmax_entropy"].append(softmax_entropy(next_q_values, self.policy.ent_coef_tensor).mean())
 
             current_q_values = self.critic(replay_data.observations, replay_data.actions)
             critic_loss = sum(F.mse_loss(current_q, target_q_values) for current_q in current_q_values)
@@ -572,17 +571,15 @@ class SAP(OffPolicyAlgorithm):
         """Log a ``train`` call: the critic, alpha, and the particles' diagnostics (the paper's Fig. 1 among them)."""
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
-        entropies = stats["policy_entropy"]
-        if stats["ent_coef_loss"]:
-            self.logger.record("train/ent_coef_loss", th.stack(stats["ent_coef_loss"]).mean().item())
-        if entropies:
-            self.logger.record("train/policy_entropy", th.stack(entropies).mean().item())
-        if stats["at_bound"]:
+        learned = bool(stats["policy_entropy"])  # ent_coef="auto": an alpha step at each gradient step
+        if learned:
+            entropy = th.stack(stats["policy_entropy"]).mean().item()
             fraction = th.stack(stats["at_bound"]).float().mean().item()
+            self.logger.record("train/ent_coef_loss", th.stack(stats["ent_coef_loss"]).mean().item())
+            self.logger.record("train/policy_entropy", entropy)
             self.logger.record("train/ent_coef_at_bound", fraction)
             if fraction > 0 and not self._ent_coef_bound_warned:
                 self._ent_coef_bound_warned = True
-                entropy = th.stack(entropies).mean().item()
                 warnings.warn(
                     f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The policy's "
                     f"entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): this "
@@ -591,14 +588,14 @@ class SAP(OffPolicyAlgorithm):
                     RuntimeWarning,
                 )
         if stats["critic_loss"]:
-            names = ("critic_loss", "q_mean", "target_entropy")
-            means = th.stack([th.stack(stats[name]) for name in names]).mean(dim=1).cpu()
-            self.logger.record("train/critic_loss", means[0].item())
-            self.logger.record("train/q_mean", means[1].item())
-            self.logger.record("train/target_softmax_entropy", means[2].item())
+            names = ("critic_loss", "q_mean", "target_softmax_entropy")
+            means = th.stack([th.stack(stats[name]) for name in names]).mean(dim=1).tolist()
+            self.logger.record("train/critic_loss", means[0])
+            self.logger.record("train/q_mean", means[1])
+            self.logger.record("train/target_softmax_entropy", means[2])
         if self._particle_diagnostics:
             diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
-            if not entropies and "policy_entropy" in diagnostics:
+            if not learned and "policy_entropy" in diagnostics:
                 # With a fixed alpha, the particle step's own softmax gives the acting policy's entropy, for free.
                 self.logger.record("train/policy_entropy", diagnostics["policy_entropy"])
             self.logger.record("train/particle_mean_distance", diagnostics["mean_distance"])
