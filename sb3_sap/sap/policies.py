@@ -159,17 +159,12 @@ class ParticleCritic(BaseModel):
             # With the critics' units side by side in each row, one product sums over units and critics at once.
             q_values = th.addmv(last_bias, hidden.transpose(0, 1).reshape(n_states, -1), flat_last_weight)
             # Backward from dQ/dQ = 1: each Linear multiplies by its weight, each ReLU passes the units that are on.
-            gradient = relu_backward(last_weight.expand_as(hidden), hidden)
+            gradient = th.ops.aten.threshold_backward(last_weight.expand_as(hidden), hidden, 0)
             for (weight, _), activation in zip(reversed(hidden_layers), reversed(activations[:-1]), strict=True):
-                gradient = relu_backward(th.bmm(gradient, weight), activation)
+                gradient = th.ops.aten.threshold_backward(th.bmm(gradient, weight), activation, 0)
             return q_values, th.mm(gradient.transpose(0, 1).reshape(n_states, -1), flat_action_weight)
 
         return q_and_gradient
-
-
-def relu_backward(gradient: th.Tensor, output: th.Tensor) -> th.Tensor:
-    """:return: the gradient through a ReLU, from the gradient at its output and the output: kept where the unit is on"""
-    return th.ops.aten.threshold_backward(gradient, output, 0)
 
 
 def soft_value(q_values: th.Tensor, ent_coef: float | th.Tensor) -> th.Tensor:
