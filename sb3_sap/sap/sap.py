@@ -157,7 +157,6 @@ class SAP(OffPolicyAlgorithm):
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
-    # A model loaded without an env builds its replay buffer at the first use (see replay_buffer).
     _replay_buffer_deferred: bool = False
 
     def __init__(
