@@ -13,6 +13,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; no display on a cluster node or in CI
 import numpy as np
+import pandas as pd
 from matplotlib import pyplot as plt
 from rliable import library as rly
 from rliable import metrics, plot_utils
@@ -119,9 +120,22 @@ def long_run_curves(groups: Groups, envs: list[str], path: Path) -> None:
 LONG_RUN_DIAGNOSTICS = (
     ("train/critic_loss", "critic loss (log)", ("sap", "sac"), True),
     ("train/ent_coef", "alpha (log)", ("sap", "sac"), True),
-    ("train/q_mean", "SAP: mean Q of the batch", ("sap",), False),
+    ("train/q_mean", "SAP: mean Q of the batch; dashed, what its returns predict", ("sap",), False),
     ("train/particle_on_bound", "SAP: particles with a mean on a bound", ("sap",), False),
 )
+
+
+def predicted_soft_value(progress: pd.DataFrame, gamma: float) -> pd.DataFrame:
+    """
+    :return: the soft value that a run's training episodes predict, ``(r + alpha H) / (1 - gamma)`` with ``r`` the mean
+        reward per step of the recent episodes and ``alpha H`` the entropy bonus of the soft target at each step
+        (``alpha * logsumexp(Q / alpha) = E_pi[Q] + alpha H(pi)``), against the steps
+    """
+    keys = ["time/total_timesteps", "rollout/ep_rew_mean", "rollout/ep_len_mean", "train/ent_coef", "train/policy_entropy"]
+    rows = progress[keys].dropna()
+    reward = rows["rollout/ep_rew_mean"] / rows["rollout/ep_len_mean"]
+    bonus = rows["train/ent_coef"] * rows["train/policy_entropy"]
+    return pd.DataFrame({"steps": rows["time/total_timesteps"], "value": (reward + bonus) / (1 - gamma)})
 
 
 def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
@@ -143,6 +157,9 @@ def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
                 rows = progress[["time/total_timesteps", key]].dropna()
                 ax.plot(rows["time/total_timesteps"], rows[key], color=colors[folder], linewidth=0.8)
                 ax.set_yscale("log" if log else "linear")
+                if key == "train/q_mean" and "gamma" in run.record["config"]:
+                    predicted = predicted_soft_value(progress, float(run.record["config"]["gamma"]))
+                    ax.plot(predicted["steps"], predicted["value"], color=colors[folder], linewidth=0.8, linestyle="--")
             ax.set_title(title, fontsize=9)
     axes[0].set_title(f"evaluation return, {env_id}", fontsize=9)
     axes[0].legend(fontsize=7)

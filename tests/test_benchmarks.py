@@ -15,6 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 from filelock import FileLock
 
@@ -605,3 +606,20 @@ def test_checkpoints_of_another_run_are_refused(tmp_path):
 def test_checkpoints_are_refused_with_ray(tmp_path):
     with pytest.raises(ValueError, match="--ray-address"):
         run.run_grid([], tmp_path, ray_address="local", checkpointing=run.Checkpointing(100, tmp_path))
+
+
+def test_the_predicted_soft_value_is_reward_and_bonus_over_one_minus_gamma():
+    # One row without a training step yet (no alpha logged) is left out.
+    progress = pd.DataFrame(
+        {
+            "time/total_timesteps": [1000, 2000, 3000],
+            "rollout/ep_rew_mean": [500.0, 600.0, 700.0],
+            "rollout/ep_len_mean": [1000.0, 1000.0, 500.0],
+            "train/ent_coef": [float("nan"), 2.0, 0.5],
+            "train/policy_entropy": [float("nan"), 1.0, 2.0],
+        }
+    )
+    predicted = figures.predicted_soft_value(progress, gamma=0.99)
+    assert predicted["steps"].tolist() == [2000, 3000]
+    expected = [(600 / 1000 + 2.0 * 1.0) / 0.01, (700 / 500 + 0.5 * 2.0) / 0.01]
+    assert predicted["value"].tolist() == pytest.approx(expected)
