@@ -124,7 +124,7 @@ class ParticleQEvaluator:
 
     def _workspace(self, name: str, shape: tuple[int, ...], dtype: th.dtype, device: th.device) -> th.Tensor:
         buffer = self._workspaces.get(name)
-        # A buffer made in inference mode (acting) cannot be written outside it: a change of mode makes a new one.
+        # A buffer made in inference mode cannot be written outside it: a change of mode makes a new one.
         if (
             buffer is None
             or buffer.is_inference() != th.is_inference_mode_enabled()
