@@ -40,6 +40,7 @@ from benchmarks.records import (
     normalised_scores,
     random_score,
     reference,
+    sap_folders,
 )
 
 Groups = dict[tuple[str, str], list[Run]]
@@ -100,7 +101,8 @@ def long_run_curves(groups: Groups, envs: list[str], path: Path) -> None:
     fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
     runs = []
     for ax, env_id in zip(axes[0], envs, strict=True):
-        for folder, color in (("sap", "tab:blue"), ("sac", "tab:orange")):
+        for folder in (*sap_folders(groups, [env_id]), "sac"):
+            color = long_run_color(folder)
             for index, run in enumerate(groups.get((folder, env_id), [])):
                 name = f"{label(folder)}, seed {run.record['seed']}"
                 ax.plot(run.timesteps, run.returns, color=color, alpha=1.0 - 0.25 * index, label=name)
@@ -114,6 +116,11 @@ def long_run_curves(groups: Groups, envs: list[str], path: Path) -> None:
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     save_figure(fig, path, runs, shade="none, one line per run")
+
+
+def long_run_color(folder: str) -> str:
+    """:return: a long run's colour: SAP's defaults blue, a variant of them green, SAC orange"""
+    return {"sap": "tab:blue", "sac": "tab:orange"}.get(folder, "tab:green")
 
 
 # What a long run's training log shows beside its returns: SAP's and SAC's critic loss and alpha, SAP's Q and bounds.
@@ -141,25 +148,26 @@ def predicted_soft_value(progress: pd.DataFrame, gamma: float) -> pd.DataFrame:
 def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
     """A long run's training log over its steps (one point per logged episode): what to read where its returns fall."""
     # Each run's log read once: it comes out of the study's archive.
-    logs = {id(run): (run, run.progress()) for folder in ("sap", "sac") for run in groups.get((folder, env_id), [])}
+    folders = (*sap_folders(groups, [env_id]), "sac")
+    logs = {id(run): (run, run.progress()) for folder in folders for run in groups.get((folder, env_id), [])}
     runs = [run for run, progress in logs.values() if progress is not None]
     if not runs:
         return []
     fig, axes = plt.subplots(1, 1 + len(LONG_RUN_DIAGNOSTICS), figsize=(4.2 * (1 + len(LONG_RUN_DIAGNOSTICS)), 3.4))
-    colors = {"sap": "tab:blue", "sac": "tab:orange"}
     for run in runs:
         folder, name = run.record["folder"], f"{label(run.record['folder'])}, seed {run.record['seed']}"
-        axes[0].plot(run.timesteps, run.returns, color=colors[folder], label=name)
+        algo, color = ("sap" if folder.startswith("sap") else folder), long_run_color(folder)
+        axes[0].plot(run.timesteps, run.returns, color=color, label=name)
         progress = logs[id(run)][1]
         assert progress is not None
-        for ax, (key, title, folders, log) in zip(axes[1:], LONG_RUN_DIAGNOSTICS, strict=True):
-            if folder in folders and key in progress:
+        for ax, (key, title, algos, log) in zip(axes[1:], LONG_RUN_DIAGNOSTICS, strict=True):
+            if algo in algos and key in progress:
                 rows = progress[["time/total_timesteps", key]].dropna()
-                ax.plot(rows["time/total_timesteps"], rows[key], color=colors[folder], linewidth=0.8)
+                ax.plot(rows["time/total_timesteps"], rows[key], color=color, linewidth=0.8)
                 ax.set_yscale("log" if log else "linear")
                 if key == "train/q_mean" and "gamma" in run.record["config"]:
                     predicted = predicted_soft_value(progress, float(run.record["config"]["gamma"]))
-                    ax.plot(predicted["steps"], predicted["value"], color=colors[folder], linewidth=0.8, linestyle="--")
+                    ax.plot(predicted["steps"], predicted["value"], color=color, linewidth=0.8, linestyle="--")
             ax.set_title(title, fontsize=9)
     axes[0].set_title(f"evaluation return, {env_id}", fontsize=9)
     axes[0].legend(fontsize=7)

@@ -31,9 +31,16 @@ LABELS = {
     "sap-grad": "Grad",
     "sap-grad-res": "Grad + Res",
     "sap-weighted-res": "SAP (weighted + random res.)",
+    "sap-gamma-0.9995": "SAP, gamma 0.9995",
     "random": "random policy",
     "crossq": "CrossQ",
 }
+
+
+def sap_folders(groups: dict[tuple[str, str], list["Run"]], envs: list[str]) -> list[str]:
+    """:return: the SAP algorithm folders of the tasks' runs: ``sap`` (the defaults) first, then its variants"""
+    found = {folder for folder, env_id in groups if env_id in envs and folder.startswith("sap")}
+    return sorted(found, key=lambda folder: (folder != "sap", folder))
 
 
 def label(folder: str) -> str:

@@ -21,7 +21,7 @@ from benchmarks.protocol import (
     BUDGET_RULE,
     CHEETAH,
 )
-from benchmarks.records import Run, describe, label, load_runs, random_score
+from benchmarks.records import Run, describe, label, load_runs, random_score, sap_folders
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 
@@ -187,11 +187,11 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
     for env_id in envs:
         low = random_score(groups, env_id)
         sac_runs = {run.record["seed"]: run for run in groups.get(("sac", env_id), [])}
-        for folder in ("sap", "sac", "random"):
+        for folder in (*sap_folders(groups, [env_id]), "sac", "random"):
             for run in groups.get((folder, env_id), []):
                 sac = sac_runs.get(run.record["seed"])
                 normalised = "-"
-                if folder == "sap" and sac is not None and low is not None:
+                if folder.startswith("sap") and sac is not None and low is not None:
                     # At the evaluations both runs have: one that is still going is compared where it is.
                     length = min(len(run.returns), len(sac.returns))
                     sap_score, sac_score = run.returns[:length][-last:].mean(), sac.returns[:length][-last:].mean()
