@@ -181,7 +181,7 @@ def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
 
 def particles_figure(groups: Groups, env_id: str, path: Path) -> list[Run]:
     """Fig. 1: mean distance between particles and close pairs (% of pairs) over training."""
-    folders = [folder for folder, env in groups if env == env_id and folder.startswith("sap")]
+    folders = sap_folders(groups, [env_id])
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     used = []
     for folder in folders:
