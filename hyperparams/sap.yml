@@ -19,7 +19,7 @@ default: &short_budget
   learning_rate: !!float 1.66e-3    # tuned on HalfCheetah-v4
   particle_learning_rate: !!float 1.9e-3  # tuned on HalfCheetah-v4
   tau: 0.0106                       # tuned on HalfCheetah-v4
-  gamma: 0.9995                     # tuned on HalfCheetah-v4
+  gamma: 0.99                       # authors, zoo; 0.9995 (the 30k tuning's) lets Q lag its target past 200k steps
   ent_coef: 'auto'                  # as SAC's; chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
   d_min: 'auto'                     # follows N, the dimension and particle_init_range (0.475 on HalfCheetah-v4)
   particle_update_interval: 50      # tuned on HalfCheetah-v4
@@ -57,21 +57,21 @@ Pendulum-v1:
 HalfCheetah-v4:
   <<: *short_budget
 
-# The other tasks: the default entry, not tuned on them, with zoo's budgets (Ant-v4 with one value of its own).
+# The other tasks: the default entry, not tuned on them, with zoo's budgets (Swimmer-v4 with one value of its own).
 Hopper-v4:
   <<: *short_budget
 
+# Swimmer-v4: its reward comes from a slow gait, which a horizon of 100 steps does not see (zoo's SAC entry has
+# gamma 0.999).
 Swimmer-v4:
   <<: *short_budget
+  gamma: 0.9995                     # chosen: 147.1 at 50k steps on seed 0, where 0.99 scores 44.4
 
 Walker2d-v4:
   <<: *short_budget
 
-# Ant-v4: the default entry with SAC's discount, chosen on seed 0 and checked on
-# seeds 10 and 20 and the held-out 30 and 40 (the changelog's studies, "Ant-v4 with gamma 0.99").
 Ant-v4:
   <<: *short_budget
-  gamma: 0.99                       # tuned on Ant-v4: 0.9995's horizon outgrows 50k steps of a 1,000-step task
 
 Humanoid-v4:
   <<: *short_budget

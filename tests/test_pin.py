@@ -12,9 +12,10 @@ from stable_baselines3.common.evaluation import evaluate_policy
 
 from sb3_sap import SAP
 
-# The defaults, on a small network and batch so that the run is short; float32 everywhere (no bfloat16 on AMX).
+# The defaults, on a small network and batch so that the run is short; float32 everywhere (no bfloat16 on AMX); the
+# discount the pins were made with.
 PINNED = dict(
-    learning_starts=64, batch_size=32, particle_update_interval=5, target_precision="float32", seed=0,
+    gamma=0.9995, learning_starts=64, batch_size=32, particle_update_interval=5, target_precision="float32", seed=0,
     policy_kwargs=dict(net_arch=[64, 64]),
 )  # fmt: skip
 FIRST_LOSSES = [

@@ -113,7 +113,7 @@ class SAP(OffPolicyAlgorithm):
         warmup_steps=10_000``
     :param batch_size: minibatch size (authors' code: 100)
     :param tau: Polyak coefficient of the target critic and the target particles (paper and code: 0.001)
-    :param gamma: discount factor (authors' code: 0.99)
+    :param gamma: discount factor (authors' code and SAC: 0.99)
     :param train_freq: update the model every ``train_freq`` steps, or ``(n, "episode")``
     :param gradient_steps: gradient steps per rollout (-1: as many as environment steps were taken)
     :param action_noise: optional extra action noise; SAP explores through its softmax without it
@@ -170,7 +170,7 @@ class SAP(OffPolicyAlgorithm):
         warmup_steps: int | None = None,
         batch_size: int = 256,
         tau: float = 0.0106,
-        gamma: float = 0.9995,
+        gamma: float = 0.99,
         train_freq: int | tuple[int, str] = 1,
         gradient_steps: int = 1,
         action_noise: ActionNoise | None = None,
