@@ -49,12 +49,12 @@ def benchmark(records: str | Path, out: Path, reps: int = 10_000) -> list[str]:
     """
     The report: the main table, the SAP variants, rliable's aggregate, the paper's figures and what is missing.
 
-    :param records: the study, relative to ``benchmarks/results`` or absolute
+    :param records: the study: a folder name under ``benchmarks/results``, or a path
     :param out: the folder of the report, where its ``figures/`` go
     :param reps: bootstrap samples of rliable's intervals
     :return: the lines of the report
     """
-    log_folder = RESULTS / records
+    log_folder = study_folder(records)
     groups = load_runs(log_folder)
     envs = sorted({env for _, env in groups}, key=lambda env: (env not in PROTOCOL, env))
     all_runs = [run for runs in groups.values() for run in runs]
