@@ -424,8 +424,8 @@ MEASURES = {
 }
 
 
-def main(argv: list[str] | None = None) -> None:
-    """:param argv: command-line arguments"""
+def parser() -> argparse.ArgumentParser:
+    """:return: the command line of ``python -m benchmarks.measure``"""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("measure", choices=list(MEASURES))
     parser.add_argument("--rounds", type=int, default=3)
@@ -447,10 +447,16 @@ def main(argv: list[str] | None = None) -> None:
         help="torch's intra-op threads: 1, as each run of benchmarks.run has (two threads beside a busy core can run 50x "
         "slower); on an idle machine, its core count is what a user's single process gets",
     )
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    """:param argv: command-line arguments"""
+    command = parser()
+    args = command.parse_args(argv)
     args.out = args.out or RESULTS / STUDIES.get(args.measure, "speed")
     if args.threads < 1:
-        parser.error(f"--threads must be at least 1, got {args.threads}")
+        command.error(f"--threads must be at least 1, got {args.threads}")
     threads = th.get_num_threads()
     th.set_num_threads(args.threads)
     try:

@@ -134,17 +134,22 @@ def differences(reps: int = 10_000) -> list[str]:
         )
 
 
-def main(argv: list[str] | None = None) -> int:
-    """
-    :param argv: command-line arguments
-    :return: the exit status (1 with ``--check`` where a committed file differs)
-    """
+def parser() -> argparse.ArgumentParser:
+    """:return: the command line of ``python -m benchmarks.report`` (and ``python -m benchmarks all``)"""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--check", action="store_true", help="change nothing; fail where a committed file differs")
     parser.add_argument("--study", type=Path, default=None, help="write the report alone, from this study's tables")
     parser.add_argument("--out", type=Path, default=RESULTS, help="with --study: the folder of README.md and figures/")
     parser.add_argument("--reps", type=int, default=10_000, help="bootstrap samples of the intervals")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    :param argv: command-line arguments
+    :return: the exit status (1 with ``--check`` where a committed file differs)
+    """
+    args = parser().parse_args(argv)
     if args.study is not None:
         path = args.out / "README.md"
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -195,12 +195,17 @@ def add_log_folder(log_folder: Path, study: str | Path, logs: bool = True) -> li
     return names
 
 
-def main(argv: list[str] | None = None) -> None:
+def parser() -> argparse.ArgumentParser:
+    """:return: the command line of ``python -m benchmarks.study``"""
     parser = argparse.ArgumentParser(description="Add the runs of an rl-zoo3 log folder to a study's tables.")
     parser.add_argument("log_folder", type=Path, help="the folder that `python -m benchmarks.run -f` wrote")
     parser.add_argument("study", help="the study: a folder name under benchmarks/results, or a path")
     parser.add_argument("--no-logs", action="store_true", help="leave the runs' progress.csv out of the study's logs.tar.xz")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parser().parse_args(argv)
     names = add_log_folder(args.log_folder, args.study, not args.no_logs)
     print(f"{len(names)} runs in {study_folder(args.study) / RUNS}")
 

@@ -7,6 +7,7 @@ README (the package's long description) has no link that breaks outside the repo
 """
 
 import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -111,3 +112,44 @@ def test_the_sap_page_lists_every_logged_key():
 @pytest.mark.parametrize("name", ["LICENSE", "CHANGELOG.md", "CONTRIBUTING.md"])
 def test_the_house_files_exist(name):
     assert (ROOT / name).read_text().strip()
+
+
+# A command of the benchmarks, to the end of its line of a code block or of its inline code span (which may wrap).
+BENCHMARK_COMMAND = re.compile(r"python -m (benchmarks(?:\.\w+)?)((?:[ \t]+[^`\n]*)?)")
+FENCED = re.compile(r"^```[^\n]*\n(.*?)^```", re.MULTILINE | re.DOTALL)
+INLINE = re.compile(r"`([^`]+)`")
+# The report's record of the commands that made a table's runs, as they were typed.
+RUNS_MADE_BY = re.compile(r"^Runs made by: .*$", re.MULTILINE)
+PLACEHOLDERS = {"task": "HalfCheetah-v4", "measure": "speed"}
+
+
+def documented_commands() -> list[tuple[Path, str, list[str]]]:
+    """:return: (file, module, arguments) of every ``python -m benchmarks...`` command written in the README,
+    CONTRIBUTING, the docs and the studies' READMEs, but for the report's records of the commands that ran"""
+    files = [README, ROOT / "CONTRIBUTING.md", *pages(), *sorted(RESULTS.glob("*/README.md"))]
+    found = []
+    for path in files:
+        text = RUNS_MADE_BY.sub("", path.read_text())
+        code = [*FENCED.findall(text), *(span.replace("\n", " ") for span in INLINE.findall(FENCED.sub("", text)))]
+        for module, arguments in (command for block in code for command in BENCHMARK_COMMAND.findall(block)):
+            # A template's <placeholder> stands for a value of its kind.
+            arguments = re.sub(r"<(\w+)>", lambda match: PLACEHOLDERS.get(match[1], match[1]), arguments)
+            found.append((path, module, shlex.split(arguments, comments=True)))
+    return found
+
+
+def test_every_documented_benchmark_command_parses():
+    from benchmarks import measure, report, run, study
+
+    parsers = {"benchmarks.run": run.parser, "benchmarks.report": report.parser, "benchmarks.study": study.parser}
+    parsers["benchmarks.measure"] = measure.parser
+    commands = documented_commands()
+    assert {module for _, module, _ in commands} >= {*parsers, "benchmarks"}
+    for path, module, arguments in commands:
+        if module == "benchmarks":  # python -m benchmarks all [--check]: the report's options after "all"
+            assert arguments[:1] == ["all"], f"{path.relative_to(ROOT)}: python -m benchmarks {shlex.join(arguments)}"
+            module, arguments = "benchmarks.report", arguments[1:]
+        try:
+            parsers[module]().parse_args(arguments)
+        except SystemExit:
+            pytest.fail(f"{path.relative_to(ROOT)}: `python -m {module} {shlex.join(arguments)}` does not parse")
