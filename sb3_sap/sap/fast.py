@@ -76,7 +76,8 @@ def resolve_precision(precision: str, device: th.device, relu_critic: bool = Tru
 
 class ParticleQEvaluator:
     """
-    ``critic.q_particles(features, particles)`` without autograd, the float32 ``(n_critics, B, N)`` Q-values.
+    ``critic.q_particles(features, particles)`` without autograd, the float32 ``(n_critics, B, N)`` Q-values in a new
+    tensor.
 
     - ``"float32"``: the reference itself.
     - ``"bfloat16"``: the hidden products on a bfloat16 copy of the weights, refreshed by :meth:`sync` (Q within about
@@ -113,10 +114,20 @@ class ParticleQEvaluator:
 
     @th.no_grad()
     def __call__(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        """Q-values as ``ParticleCritic.q_particles`` computes them, in a new tensor."""
         if self.precision == "float32":
             return self.critic.q_particles(features, particles)
-        return self._bfloat16(features, particles)
+        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[-2])
+        for index, (state_layer, action_layer, layers, last) in enumerate(
+            zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self._last_layers, strict=True)
+        ):
+            hidden = self._first_layer(state_layer(features), action_layer(particles))
+            for weight, bias in layers:
+                if self._fused:
+                    hidden = th.ops.mkldnn._linear_pointwise(hidden, weight, bias, "relu", [], "")
+                else:
+                    hidden = F.linear(hidden, weight, bias).relu_()
+            q_values[index] = self._last_layer(hidden, last.weight, last.bias).view(q_values.shape[1:])
+        return q_values
 
     def __getstate__(self) -> dict:
         # Workspaces are scratch memory, not state.
@@ -132,20 +143,6 @@ class ParticleQEvaluator:
         ):
             buffer = self._workspaces[name] = th.empty(shape, dtype=dtype, device=device)
         return buffer
-
-    def _bfloat16(self, features: th.Tensor, particles: th.Tensor) -> th.Tensor:
-        q_values = features.new_empty(self.critic.n_critics, features.shape[0], particles.shape[-2])
-        for index, (state_layer, action_layer, layers, last) in enumerate(
-            zip(self.critic.state_layers, self.critic.action_layers, self._hidden_bf16, self._last_layers, strict=True)
-        ):
-            hidden = self._first_layer(state_layer(features), action_layer(particles))
-            for weight, bias in layers:
-                if self._fused:
-                    hidden = th.ops.mkldnn._linear_pointwise(hidden, weight, bias, "relu", [], "")
-                else:
-                    hidden = F.linear(hidden, weight, bias).relu_()
-            q_values[index] = self._last_layer(hidden, last.weight, last.bias).view(q_values.shape[1:])
-        return q_values
 
     def _first_layer(self, state_part: th.Tensor, action_part: th.Tensor) -> th.Tensor:
         """ReLU of the broadcast sum in float32, in blocks of whole states, each cast to bfloat16 as it is made."""
