@@ -268,18 +268,12 @@ class SAP(OffPolicyAlgorithm):
         # A model loaded without an env only to act (rl-zoo3's enjoy, a deployed controller) gets a one-slot stand-in
         # for SB3's replay buffer, never handed out, and builds the real one at its first use (replay_buffer).
         deferred = self.env is None and self.replay_buffer is None
-        buffer_size = self.buffer_size
         if deferred:
-            self.buffer_size = 1
-            if self.replay_buffer_class is not None and issubclass(self.replay_buffer_class, HerReplayBuffer):
-                assert isinstance(self.observation_space, spaces.Dict), "HerReplayBuffer stores Dict observations"
-                self.replay_buffer = DictReplayBuffer(
-                    1, self.observation_space, self.action_space, device=self.device, n_envs=self.n_envs
-                )
-        try:
-            super()._setup_model()
-        finally:
-            self.buffer_size = buffer_size
+            stand_in: type[ReplayBuffer] = (
+                DictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else ReplayBuffer
+            )
+            self.replay_buffer = stand_in(1, self.observation_space, self.action_space, device=self.device, n_envs=self.n_envs)
+        super()._setup_model()
         self._replay_buffer_deferred = deferred
 
         self.critic = self.policy.critic
