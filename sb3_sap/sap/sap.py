@@ -6,7 +6,7 @@ import pathlib
 import warnings
 import weakref
 from collections import defaultdict
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
@@ -73,16 +73,15 @@ class AfterPolicyLoad:
     deep copy, none for a policy copied or pickled alone), that new weights came in."""
 
     def __init__(self, model: "SAP | None") -> None:
-        self.model = None if model is None else weakref.ref(model)
+        self.model: Callable[[], SAP | None] = (lambda: None) if model is None else weakref.ref(model)
 
     def __call__(self, module: th.nn.Module, incompatible_keys: Any) -> None:
-        model = None if self.model is None else self.model()
+        model = self.model()
         if model is not None:
             model._after_policy_load()
 
     def __deepcopy__(self, memo: dict[int, Any]) -> "AfterPolicyLoad":
-        model = None if self.model is None else self.model()
-        return AfterPolicyLoad(memo.get(id(model)))
+        return AfterPolicyLoad(memo.get(id(self.model())))
 
     def __reduce__(self) -> tuple[type, tuple[None]]:
         return AfterPolicyLoad, (None,)
