@@ -340,7 +340,6 @@ class SAP(OffPolicyAlgorithm):
         super().load_replay_buffer(path, truncate_last_traj)
 
     def _setup_ent_coef(self) -> None:
-        """For ``ent_coef="auto"``: log alpha, its optimizer, and the entropy it aims at."""
         self.log_ent_coef: th.Tensor | None = None
         self.ent_coef_optimizer: th.optim.Optimizer | None = None
         if not self.learn_ent_coef:
