@@ -56,21 +56,14 @@ def main(argv: list[str] | None = None) -> float:
     """:return: the mean deterministic evaluation return, for the command-line arguments ``argv``"""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="Pendulum-v1", help="Gymnasium environment id")
-    parser.add_argument("--timesteps", type=float, default=None, help="training budget (default: sap.yml's n_timesteps)")
-    parser.add_argument(
-        "--learning-starts",
-        type=int,
-        default=None,
-        help="steps before the first gradient step (default: the entry's; the benchmarks use a tenth of the budget)",
-    )
+    parser.add_argument("--timesteps", type=float, help="training budget (default: sap.yml's n_timesteps)")
+    parser.add_argument("--learning-starts", type=int, help="steps before the first gradient step (default: the entry's)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--n-eval-episodes", type=int, default=10)
     args = parser.parse_args(argv)
 
-    overrides: dict[str, Any] = {} if args.timesteps is None else {"n_timesteps": args.timesteps}
-    if args.learning_starts is not None:
-        overrides["learning_starts"] = args.learning_starts
-    params, n_timesteps = sap_hyperparams(args.env, **overrides)
+    given = {"n_timesteps": args.timesteps, "learning_starts": args.learning_starts}
+    params, n_timesteps = sap_hyperparams(args.env, **{name: value for name, value in given.items() if value is not None})
     learning_starts = params.get("learning_starts", inspect.signature(SAP).parameters["learning_starts"].default)
     if n_timesteps <= learning_starts:
         parser.error(
