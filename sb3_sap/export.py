@@ -6,6 +6,7 @@ included, without SB3, gymnasium or this package at run time.
 
 import copy
 from pathlib import Path
+from typing import cast
 
 import torch as th
 from gymnasium import spaces
@@ -41,8 +42,7 @@ class DeterministicParticleActor(nn.Module):
             )
         self.critic = critic
         self.refine_steps, self.refine_step_size = policy.refine_steps, policy.refine_step_size
-        action_space = policy.action_space
-        assert isinstance(action_space, spaces.Box), "SAP's action space is a Box (checked when the model is built)"
+        action_space = cast(spaces.Box, policy.action_space)  # SAP checks that it is a bounded Box
         self.observation_space = policy.observation_space
         self.channels_last = channels_last
         means = policy.particles.means.detach().cpu().clone()
