@@ -141,12 +141,12 @@ class ActionParticles(nn.Module):
             noise = th.randn(shape, dtype=means.dtype, device=means.device)
         return th.clamp(means + stds * noise, -1.0, 1.0), noise
 
+    @th.no_grad()
     def sample_random_particle(self, n_actions: int) -> th.Tensor:
         """:return: ``(n_actions, D)`` actions of the authors' warm-up: each a uniformly picked particle's sample"""
-        with th.no_grad():
-            index = th.randint(self.n_particles, (n_actions,), device=self.means.device)
-            noise = th.randn(n_actions, self.action_dim, device=self.means.device)
-            return th.clamp(self.means[index] + self.stds[index] * noise, -1.0, 1.0)
+        index = th.randint(self.n_particles, (n_actions,), device=self.means.device)
+        noise = th.randn(n_actions, self.action_dim, device=self.means.device)
+        return th.clamp(self.means[index] + self.stds[index] * noise, -1.0, 1.0)
 
     @th.no_grad()
     def constrain_(self) -> None:
