@@ -362,18 +362,17 @@ class ActionParticlePolicy(BasePolicy):
         particle's noise around the refined mean.
         """
         # Inference mode also skips autograd's bookkeeping, which costs more than the small products of acting.
-        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids.
-        inference = self.refine_steps == 0 or self.critic.relu_heads
-        if not inference and th.is_inference_mode_enabled():
-            # Out of a caller's inference mode, on ordinary copies of its tensors.
-            with th.inference_mode(False), th.no_grad():
-                if isinstance(observation, dict):
-                    return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
-                return self._act(observation.clone(), deterministic)
-        with th.inference_mode() if inference else th.no_grad():
-            actions = self._act(observation, deterministic)
-        # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
-        return actions.clone() if inference else actions
+        if self.refine_steps == 0 or self.critic.relu_heads:
+            with th.inference_mode():
+                actions = self._act(observation, deterministic)
+            # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
+            return actions.clone()
+        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids: out of a
+        # caller's inference mode, on ordinary copies of its tensors.
+        with th.inference_mode(False), th.no_grad():
+            if isinstance(observation, dict):
+                return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
+            return self._act(observation.clone(), deterministic)
 
     def _act(self, observation: PyTorchObs, deterministic: bool) -> th.Tensor:
         features = self.critic.extract_features(observation, self.critic.features_extractor)
