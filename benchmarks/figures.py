@@ -4,6 +4,7 @@ Each function draws what the records hold and says what they lack; :mod:`benchma
 together. Nothing here trains.
 """
 
+import math
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from functools import partial
@@ -123,13 +124,18 @@ def long_run_color(folder: str) -> str:
     return {"sap": "tab:blue", "sac": "tab:orange"}.get(folder, "tab:green")
 
 
-# What a long run's training log shows beside its returns: SAP's and SAC's critic loss and alpha, SAP's Q and bounds.
+# What a long run's training log shows beside its returns: SAP's and SAC's critic loss and alpha; SAP's Q, its
+# particles (the paper's Fig. 1 spread, the bounds) and what acting's refinement adds.
 LONG_RUN_DIAGNOSTICS = (
     ("train/critic_loss", "critic loss (log)", ("sap", "sac"), True),
     ("train/ent_coef", "alpha (log)", ("sap", "sac"), True),
     ("train/q_mean", "SAP: mean Q of the batch; dashed, what its returns predict", ("sap",), False),
+    ("train/particle_mean_distance", "SAP: mean distance between particle means", ("sap",), False),
     ("train/particle_on_bound", "SAP: particles with a mean on a bound", ("sap",), False),
+    ("train/refine_gain", "SAP: Q that refinement adds to the best particle", ("sap",), False),
 )
+# The figure's panels per row: the returns, then the diagnostics.
+DIAGNOSTICS_COLUMNS = 4
 
 
 def predicted_soft_value(progress: pd.DataFrame, gamma: float) -> pd.DataFrame:
@@ -153,7 +159,11 @@ def long_run_diagnostics(groups: Groups, env_id: str, path: Path) -> list[Run]:
     runs = [run for run, progress in logs.values() if progress is not None]
     if not runs:
         return []
-    fig, axes = plt.subplots(1, 1 + len(LONG_RUN_DIAGNOSTICS), figsize=(4.2 * (1 + len(LONG_RUN_DIAGNOSTICS)), 3.4))
+    n_rows = math.ceil((1 + len(LONG_RUN_DIAGNOSTICS)) / DIAGNOSTICS_COLUMNS)
+    fig, grid = plt.subplots(n_rows, DIAGNOSTICS_COLUMNS, figsize=(4.2 * DIAGNOSTICS_COLUMNS, 3.4 * n_rows), squeeze=False)
+    axes = list(grid.flat)[: 1 + len(LONG_RUN_DIAGNOSTICS)]
+    for unused in list(grid.flat)[len(axes) :]:
+        unused.axis("off")
     for run in runs:
         folder, name = run.record["folder"], f"{label(run.record['folder'])}, seed {run.record['seed']}"
         algo, color = ("sap" if folder.startswith("sap") else folder), long_run_color(folder)
