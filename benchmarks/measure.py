@@ -70,10 +70,18 @@ def slice_steps(model: BaseAlgorithm) -> int:
     return OFF_POLICY_SLICE if isinstance(model, OffPolicyAlgorithm) else model.n_steps * model.n_envs  # type: ignore[attr-defined]
 
 
+def in_turn(names: list[str], round_index: int) -> list[str]:
+    """:return: the order of a round of timings: each round starts one name later than the one before, so that none
+    always runs first (where a model runs in a round moves its rate by several percent on these VMs)"""
+    shift = round_index % len(names)
+    return names[shift:] + names[:shift]
+
+
 def timed(args: argparse.Namespace, folder: Path, kinds: dict[str, tuple[str, dict[str, Any]]]) -> tuple[dict, dict, str]:
     """
     Build each kind of model, run it past its warm-up and one slice (torch.compile compiles there), then time the
-    models in turn: in each round, every model trains for at least ``--seconds``, in whole slices.
+    models in turn: in each round, every model trains for at least ``--seconds``, in whole slices, the first one of
+    the round one place later than in the round before.
 
     :param kinds: the models' algorithms and overrides of the file, by name
     :return: the models, each one's steps/s per round, and the setting in words
@@ -87,7 +95,8 @@ def timed(args: argparse.Namespace, folder: Path, kinds: dict[str, tuple[str, di
         print(f"warmed up {name}", flush=True)
     rates: dict[str, list[float]] = {name: [] for name in models}
     for round_index in range(args.rounds):
-        for name, model in models.items():
+        for name in in_turn(list(models), round_index):
+            model = models[name]
             steps, start = 0, time.perf_counter()
             while (elapsed := time.perf_counter() - start) < args.seconds or not steps:
                 model.learn(slice_steps(model), reset_num_timesteps=False)
@@ -95,7 +104,8 @@ def timed(args: argparse.Namespace, folder: Path, kinds: dict[str, tuple[str, di
             rates[name].append(steps / elapsed)
         print(f"round {round_index + 1}: " + ", ".join(f"{n} {r[-1]:.1f}" for n, r in rates.items()), flush=True)
     setting = (
-        f"{CHEETAH}, seed 0, one process, models in turn: {args.rounds} rounds of at least {args.seconds:g} s of "
+        f"{CHEETAH}, seed 0, one process, models in turn (each round starting one model later): {args.rounds} rounds of "
+        f"at least {args.seconds:g} s of "
         f"training per model, after a warm-up of {args.learning_starts} steps (off-policy) and one slice. "
         "Figures are medians over rounds."
     )
@@ -381,8 +391,8 @@ def fast_paths(args: argparse.Namespace, folder: Path) -> None:
     latency: dict[str, list[float]] = {name: [] for name in variants}
     obs = model.observation_space.sample()
     for round_index in range(args.rounds):
-        for name, variant in variants.items():
-            with variant():
+        for name in in_turn(list(variants), round_index):
+            with variants[name]():
                 steps, start = 0, time.perf_counter()
                 while (elapsed := time.perf_counter() - start) < args.seconds or not steps:
                     model.learn(OFF_POLICY_SLICE, reset_num_timesteps=False)
@@ -407,8 +417,9 @@ def fast_paths(args: argparse.Namespace, folder: Path) -> None:
         )
     setting = (
         f"{CHEETAH}, SAP's defaults with target_precision='float32' (the bfloat16 path needs AMX to pay), one model, "
-        f"{args.rounds} rounds: in each, every variant trains for at least {args.seconds:g} s and times 300 deterministic "
-        "predict() calls on one observation. Ratios are medians of each round's ratio to the same round's defaults."
+        f"{args.rounds} rounds: in each, every variant (each round starting one later) trains for at least "
+        f"{args.seconds:g} s and times 300 deterministic predict() calls on one observation. Ratios are medians of each "
+        "round's ratio to the same round's defaults."
     )
     columns = ["variant", "steps/s (median)", "steps/s / defaults", "predict 1 obs (ms)", "latency / defaults"]
     after = ["A fast path stays where turning it off costs at least 10% of steps/s or of one-state latency."]

@@ -375,6 +375,15 @@ def test_params_table_counts_the_models():
 
 
 @pytest.mark.slow
+def test_each_round_of_timings_starts_one_model_later():
+    names = ["SAC", "SAP", "TD3"]
+    orders = [measure.in_turn(names, round_index) for round_index in range(4)]
+    assert orders[:3] == [["SAC", "SAP", "TD3"], ["SAP", "TD3", "SAC"], ["TD3", "SAC", "SAP"]]
+    assert orders[3] == orders[0]
+    # Over as many rounds as models, each model runs once in each place of a round.
+    assert all(sorted(order[place] for order in orders[:3]) == sorted(names) for place in range(3))
+
+
 def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
     import torch as th
 
