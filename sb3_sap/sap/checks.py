@@ -92,14 +92,12 @@ def parse_ent_coef(ent_coef: float | str) -> tuple[float, bool]:
     return float(ent_coef), False
 
 
-def check_hyperparameters(model: Any, policy_kwargs: dict[str, Any], **own: Any) -> None:
+def check_hyperparameters(model: Any, policy_kwargs: dict[str, Any]) -> None:
     """
     Raise a ValueError that names the parameter for each value SAP cannot run with.
 
     :param model: the SAP model, whose attributes hold ``HYPERPARAMETER_RULES``' values and ``ent_coef``
     :param policy_kwargs: its ``policy_kwargs``, for ``POLICY_SETTING_RULES`` (a setting left out takes its default)
-    :param own: the values that SAP's own arguments give the policy (``ent_coef``, ``particle_learning_rate``): a
-        ``policy_kwargs`` key may only repeat them, as a model's ``policy_kwargs`` do
     """
     for name, (valid, what) in HYPERPARAMETER_RULES.items():
         if not valid(getattr(model, name)):
@@ -113,6 +111,16 @@ def check_hyperparameters(model: Any, policy_kwargs: dict[str, Any], **own: Any)
             f"particle_update='none' (fixed particles) cannot be combined with resampling={model.resampling!r}: "
             "fixed particles are never re-drawn, so pass resampling='none' too"
         )
+
+
+def check_policy_kwargs(policy_kwargs: dict[str, Any], **own: Any) -> None:
+    """
+    Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives, unless it only repeats SAP's value,
+    as a model's ``policy_kwargs`` do.
+
+    :param policy_kwargs: the caller's ``policy_kwargs``
+    :param own: the values SAP gives the policy (``ent_coef``, ``particle_learning_rate``)
+    """
     for name, value in own.items():
         if name in policy_kwargs and policy_kwargs[name] != value:
             raise ValueError(

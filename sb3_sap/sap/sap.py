@@ -24,7 +24,14 @@ from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name
 from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
-from sb3_sap.sap.checks import ENT_COEF_BOUNDS, check_action_space, check_finite, check_hyperparameters, parse_ent_coef
+from sb3_sap.sap.checks import (
+    ENT_COEF_BOUNDS,
+    check_action_space,
+    check_finite,
+    check_hyperparameters,
+    check_policy_kwargs,
+    parse_ent_coef,
+)
 from sb3_sap.sap.fast import ParticleQEvaluator, resolve_precision
 from sb3_sap.sap.particles import ActionParticles, auto_d_min
 from sb3_sap.sap.policies import (
@@ -200,9 +207,10 @@ class SAP(OffPolicyAlgorithm):
         self.target_precision = target_precision
         # What "auto" resolved to, once: a saved model keeps it.
         self.target_precision_: str | None = None
-        # A caller's policy_kwargs may only repeat what the policy gets from SAP's own arguments.
-        own = {"ent_coef": parse_ent_coef(ent_coef)[0], "particle_learning_rate": FloatSchedule(particle_learning_rate)(1)}
-        check_hyperparameters(self, policy_kwargs or {}, **own)
+        check_hyperparameters(self, policy_kwargs or {})
+        # What the policy gets from SAP's own arguments: a caller's policy_kwargs may only repeat it.
+        initial_lr = FloatSchedule(particle_learning_rate)(1)
+        check_policy_kwargs(policy_kwargs or {}, ent_coef=parse_ent_coef(ent_coef)[0], particle_learning_rate=initial_lr)
         if not isinstance(env, str) and env is not None:
             # Before SB3's own assertion, which does not name the parameter.
             check_action_space(env.action_space)
