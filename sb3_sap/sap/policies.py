@@ -367,8 +367,11 @@ class ActionParticlePolicy(BasePolicy):
                 actions = self._act(observation, deterministic)
             # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
             return actions.clone()
-        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids: out of a
-        # caller's inference mode, on ordinary copies of its tensors.
+        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids.
+        if not th.is_inference_mode_enabled():
+            with th.no_grad():
+                return self._act(observation, deterministic)
+        # Out of a caller's inference mode, on ordinary copies of its tensors.
         with th.inference_mode(False), th.no_grad():
             if isinstance(observation, dict):
                 return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
