@@ -374,7 +374,6 @@ def test_params_table_counts_the_models():
     assert counts["SAC"]["total"] == tables.PAPER_PARAMETERS["SAC"][3] - tables.PAPER_PARAMETERS["SAC"][2]  # less its V
 
 
-@pytest.mark.slow
 def test_each_round_of_timings_starts_one_model_later():
     names = ["SAC", "SAP", "TD3"]
     orders = [measure.in_turn(names, round_index) for round_index in range(4)]
@@ -384,6 +383,7 @@ def test_each_round_of_timings_starts_one_model_later():
     assert all(sorted(order[place] for order in orders[:3]) == sorted(names) for place in range(3))
 
 
+@pytest.mark.slow
 def test_speed_times_the_rows_it_is_given_beside_sac(tmp_path):
     import torch as th
 
