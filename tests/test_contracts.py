@@ -176,6 +176,10 @@ def test_predict_under_inference_mode_with_a_tanh_critic(n_obs):
         (dict(target_entropy=float("nan")), "target_entropy"),
         (dict(batch_size=0), "batch_size"),
         (dict(learning_starts=-1), "learning_starts"),
+        (dict(learning_rate="fast"), "learning_rate"),
+        (dict(learning_rate=-1e-3), "learning_rate"),
+        (dict(particle_learning_rate="fast"), "particle_learning_rate"),
+        (dict(particle_learning_rate=float("nan")), "particle_learning_rate"),
     ],
 )
 def test_bad_values_are_named_at_construction(kwargs, match):

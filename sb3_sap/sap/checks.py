@@ -37,6 +37,10 @@ def _integer(low: int, none: bool = False) -> Rule:
 
 POSITIVE: Rule = (lambda value: _is_finite(value) and value > 0), "a finite float > 0"
 UNIT_INTERVAL: Rule = (lambda value: _is_number(value) and 0 <= value <= 1), "a float in [0, 1]"
+LEARNING_RATE: Rule = (
+    (lambda value: callable(value) or (_is_finite(value) and value >= 0)),
+    "a float >= 0 or a schedule (a callable of the progress remaining)",
+)
 
 
 def _one_of(choices: tuple[str, ...]) -> Rule:
@@ -46,6 +50,8 @@ def _one_of(choices: tuple[str, ...]) -> Rule:
 # SAP's arguments, and SB3's that SAP checks (SB3 leaves them unchecked). ent_coef is checked by parse_ent_coef,
 # target_entropy's range where it is known (it depends on n_particles).
 HYPERPARAMETER_RULES: dict[str, Rule] = {
+    "learning_rate": LEARNING_RATE,
+    "particle_learning_rate": LEARNING_RATE,
     "batch_size": _integer(1),
     "learning_starts": _integer(0),
     "tau": UNIT_INTERVAL,

@@ -194,7 +194,7 @@ class SAP(OffPolicyAlgorithm):
         _init_setup_model: bool = True,
     ) -> None:
         # Set and checked before SB3's __init__, so that a bad value raises before an environment is built.
-        self.particle_learning_rate = particle_learning_rate
+        self.learning_rate, self.particle_learning_rate = learning_rate, particle_learning_rate
         self.warmup_steps = warmup_steps
         self.batch_size, self.learning_starts, self.tau, self.gamma = batch_size, learning_starts, tau, gamma
         self.ent_coef = ent_coef
