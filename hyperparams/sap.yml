@@ -10,7 +10,7 @@
 # d_min is a Euclidean distance here (paper, eq. 9).
 
 # What `--algo sap` uses on a task without an entry, and the base of the entries below that were not tuned
-# on their own task: HalfCheetah-v4's tuned values. They are SAP's class defaults too.
+# on their own task: HalfCheetah-v4's tuned values, with the authors' gamma. They are SAP's class defaults too.
 default: &short_budget
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
@@ -65,7 +65,7 @@ Hopper-v4:
 # gamma 0.999).
 Swimmer-v4:
   <<: *short_budget
-  gamma: 0.9995                     # chosen: 147.1 at 50k steps on seed 0, where 0.99 scores 44.4
+  gamma: 0.9995                     # chosen on seed 0 only: 147.1 at 50k steps, where 0.99 scores 44.4
 
 Walker2d-v4:
   <<: *short_budget
