@@ -20,9 +20,10 @@ venv: $(BIN)/python
 install: venv
 	$(BIN)/python -m pip install --quiet -e ".[extra]"
 
-# Train SAP on Pendulum-v1 with hyperparams/sap.yml and print its evaluation return.
+# Train SAP on Pendulum-v1 with rl-zoo3 and hyperparams/sap.yml, printing its evaluation return every 2,000 steps.
 train: install
-	$(BIN)/python -m sb3_sap.quickstart --env Pendulum-v1
+	$(BIN)/python -m pip install --quiet -e ".[zoo]"
+	$(BIN)/python -m rl_zoo3.train --algo sap --env Pendulum-v1 --eval-freq 2000 --eval-episodes 10 -f logs/
 
 lint: venv
 	$(BIN)/python -m pip install --quiet -e ".[tests]"

@@ -21,8 +21,8 @@ from sb3_sap.sap.sap import SAP
 
 class DeterministicParticleActor(nn.Module):
     """
-    A frozen, self-contained copy of SAP's deterministic policy, the first layer's action part computed once per
-    critic. A refining policy (``refine_steps``) needs a ReLU critic, for its hand-made gradient.
+    A frozen, self-contained copy of SAP's deterministic policy. A refining policy (``refine_steps``) needs a ReLU
+    critic, for its hand-made gradient.
 
     :param policy: the policy to freeze (``model.policy``)
     :param channels_last: take images as ``(B, H, W, C)``, the layout of an environment whose images SB3 transposes
@@ -45,15 +45,10 @@ class DeterministicParticleActor(nn.Module):
         action_space = cast(spaces.Box, policy.action_space)  # SAP checks that it is a bounded Box
         self.observation_space = policy.observation_space
         self.channels_last = channels_last
-        means = policy.particles.means.detach().cpu().clone()
-        with th.no_grad():
-            action_parts = th.stack([layer(means) for layer in critic.action_layers])
         self.means: th.Tensor
-        self.action_parts: th.Tensor
         self.low: th.Tensor
         self.high: th.Tensor
-        self.register_buffer("means", means)
-        self.register_buffer("action_parts", action_parts)
+        self.register_buffer("means", policy.particles.means.detach().cpu().clone())
         # Flat, as the particles are; forward gives the actions the action space's shape.
         self.action_shape = tuple(action_space.shape)
         self.register_buffer("low", th.as_tensor(action_space.low, dtype=th.float32).flatten())
@@ -67,12 +62,8 @@ class DeterministicParticleActor(nn.Module):
             observation = observation.permute(0, 3, 1, 2)
         preprocessed = preprocess_obs(observation, self.observation_space, self.critic.normalize_images)
         features = self.critic.features_extractor(preprocessed)
-        q_values = th.zeros(features.shape[0], self.means.shape[0], device=features.device)
-        for index, (state_layer, head) in enumerate(zip(self.critic.state_layers, self.critic.heads)):  # noqa: B905 (TorchScript)
-            hidden = state_layer(features).unsqueeze(1) + self.action_parts[index].unsqueeze(0)
-            q_values = q_values + head(hidden).squeeze(-1)
-        # The mean over critics, as the policy acts; dividing does not move the argmax.
-        actions = self.means[q_values.argmax(dim=1)]
+        # The mean over the critics, as the policy acts.
+        actions = self.means[self.critic.q_particles(features, self.means).mean(dim=0).argmax(dim=1)]
         if self.refine_steps > 0:
             q_and_gradient = self.critic.mean_q_and_gradient(features)
             actions = refine_actions(q_and_gradient, actions, self.refine_steps, self.refine_step_size)

@@ -101,11 +101,15 @@ def test_the_readme_states_only_measured_returns():
 
 
 def test_the_sap_page_lists_every_logged_key():
-    """Every ``train/`` key that SAP logs has a row in the docs' TensorBoard table, and no row names a key it does not log."""
-    sources = "".join(path.read_text() for path in (ROOT / "sb3_sap" / "sap").glob("*.py"))
-    logged = set(re.findall(r'logger\.record\(\s*"(train/\w+)"', sources))
+    """Every ``train/`` key that SAP logs (with the defaults, which log them all) has a row in the docs' TensorBoard
+    table, and no row names a key it does not log."""
+    from sb3_sap import SAP
+
+    model = SAP("MlpPolicy", "Pendulum-v1", learning_starts=50, particle_update_interval=10, seed=0)
+    model.learn(100)
+    # No dump in 100 steps of 200-step episodes: the last train() call's keys are all still in the logger.
+    logged = {key for key in model.logger.name_to_value if key.startswith("train/")}
     documented = set(re.findall(r"^\| `(train/\w+)` \|", (DOCS / "modules" / "sap.md").read_text(), re.MULTILINE))
-    assert logged, "no logger.record('train/...') call found in sb3_sap/sap/"
     assert logged == documented, f"logged only: {logged - documented}; documented only: {documented - logged}"
 
 

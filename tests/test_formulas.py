@@ -432,10 +432,10 @@ def test_particle_diagnostics_against_a_loop():
     expected_rms = math.sqrt(sum(x * x for mean in means for x in mean) / 15)
 
     diagnostics = particles.diagnostics(d_min)
-    assert diagnostics["mean_distance"].item() == pytest.approx(expected_mean_distance, rel=1e-5)
-    assert diagnostics["close_pairs"].item() == expected_close == 1
-    assert diagnostics["on_bound"].item() == pytest.approx(expected_on_bound) and expected_on_bound == 0.6
-    assert diagnostics["mean_rms"].item() == pytest.approx(expected_rms, rel=1e-5)
+    assert diagnostics["particle_mean_distance"].item() == pytest.approx(expected_mean_distance, rel=1e-5)
+    assert diagnostics["particle_close_pairs"].item() == expected_close == 1
+    assert diagnostics["particle_on_bound"].item() == pytest.approx(expected_on_bound) and expected_on_bound == 0.6
+    assert diagnostics["particle_mean_rms"].item() == pytest.approx(expected_rms, rel=1e-5)
     assert diagnostics["sigma_mean"].item() == pytest.approx(particles.stds.detach().mean().item())
 
 
@@ -473,7 +473,7 @@ def test_sap_resolves_d_min_auto_and_keeps_the_rule_on_load(tmp_path, monkeypatc
     resample = model.particles.resample_
 
     def recording_resample(method, d_min):
-        before_redraw.append(int(model.particles.diagnostics(model.d_min_)["close_pairs"]))
+        before_redraw.append(int(model.particles.diagnostics(model.d_min_)["particle_close_pairs"]))
         return resample(method, d_min)
 
     monkeypatch.setattr(model.particles, "resample_", recording_resample)

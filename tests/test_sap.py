@@ -15,7 +15,7 @@ from stable_baselines3.common.envs import BitFlippingEnv, FakeImageEnv, Identity
 from stable_baselines3.common.preprocessing import is_image_space
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-from sb3_sap import SAP, ActionParticlePolicy, CnnPolicy, MultiInputPolicy, quickstart
+from sb3_sap import SAP, ActionParticlePolicy, CnnPolicy, MultiInputPolicy
 from sb3_sap.sap.checks import check_action_space
 from sb3_sap.sap.particles import ActionParticles
 
@@ -562,14 +562,3 @@ def test_predict_with_asymmetric_bounds():
     assert actions.min() >= 0.0 and actions.max() <= 2.0
     # Samples clipped at the particle set's corners land on the env's bounds, not inside them.
     assert actions.min() == 0.0 and actions.max() == 2.0
-
-
-def test_the_quick_start_refuses_a_budget_that_takes_no_gradient_step(capsys, monkeypatch):
-    trained = []
-    monkeypatch.setattr(quickstart, "train_and_evaluate", lambda *args, **kwargs: trained.append(args) or (0.0, 0.0))
-    # Pendulum-v1's entry waits 1,000 steps before its first gradient step.
-    with pytest.raises(SystemExit):
-        quickstart.main(["--env", "Pendulum-v1", "--timesteps", "1000"])
-    assert "--timesteps 1000 is not above learning_starts 1000" in capsys.readouterr().err and not trained
-    quickstart.main(["--env", "Pendulum-v1", "--timesteps", "1000", "--learning-starts", "100"])
-    assert trained[0][1]["learning_starts"] == 100 and trained[0][2] == 1000

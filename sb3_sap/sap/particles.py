@@ -194,18 +194,19 @@ class ActionParticles(nn.Module):
     @th.no_grad()
     def diagnostics(self, d_min: float) -> dict[str, th.Tensor]:
         """
-        :return: as tensors, the two panels of the paper's Fig. 1, ``mean_distance`` (over pairs of distinct particles)
-            and ``close_pairs`` (closer than ``d_min``); ``sigma_mean``; ``on_bound``, the fraction of means on the
-            box's surface (where the projection keeps a mean that Adam's steps walked out through noise); and
-            ``mean_rms``, the root mean square of the mean coordinates, what a task's control cost sees
+        :return: as tensors, the two panels of the paper's Fig. 1, ``particle_mean_distance`` (over pairs of distinct
+            particles) and ``particle_close_pairs`` (closer than ``d_min``); ``sigma_mean``; ``particle_on_bound``, the
+            fraction of means on the box's surface (where the projection keeps a mean that Adam's steps walked out
+            through noise); and ``particle_mean_rms``, the root mean square of the mean coordinates, what a task's
+            control cost sees
         """
         distances = th.cdist(self.means, self.means)
         n_pairs = max(self.n_particles * (self.n_particles - 1), 1)
         upper = th.triu(th.ones_like(distances, dtype=th.bool), diagonal=1)
         return {
-            "mean_distance": distances.sum() / n_pairs,
-            "close_pairs": (distances.lt(d_min) & upper).sum(),
+            "particle_mean_distance": distances.sum() / n_pairs,
+            "particle_close_pairs": (distances.lt(d_min) & upper).sum(),
             "sigma_mean": self.stds.mean(),
-            "on_bound": self.means.abs().amax(dim=-1).ge(1.0 - ON_BOUND_TOLERANCE).float().mean(),
-            "mean_rms": self.means.square().mean().sqrt(),
+            "particle_on_bound": self.means.abs().amax(dim=-1).ge(1.0 - ON_BOUND_TOLERANCE).float().mean(),
+            "particle_mean_rms": self.means.square().mean().sqrt(),
         }

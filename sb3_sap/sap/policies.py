@@ -367,11 +367,8 @@ class ActionParticlePolicy(BasePolicy):
                 actions = self._act(observation, deterministic)
             # A copy made outside inference mode is an ordinary tensor, which a caller may use with autograd.
             return actions.clone()
-        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids.
-        if not th.is_inference_mode_enabled():
-            with th.no_grad():
-                return self._act(observation, deterministic)
-        # Out of a caller's inference mode, on ordinary copies of its tensors.
+        # Refining a critic that is not ReLU differentiates it by autograd, which inference mode forbids: out of a
+        # caller's inference mode, on ordinary copies of its tensors.
         with th.inference_mode(False), th.no_grad():
             if isinstance(observation, dict):
                 return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
@@ -392,13 +389,7 @@ class ActionParticlePolicy(BasePolicy):
         if self.refine_steps == 0:
             return actions
         means = self.particles.means[index]
-        if self.critic_arrays.applies(means):
-            # One state of more particles than MAX_NUMPY_PARTICLES: the hill-climb in numpy.
-            mean_q = NumpyMeanQ(self.critic_arrays, features)
-            refined = th.from_numpy(refine_action(mean_q, means.numpy()[0], self.refine_steps, self.refine_step_size)[None])
-        else:
-            q_and_gradient = self.critic.mean_q_and_gradient(features)
-            refined = refine_actions(q_and_gradient, means, self.refine_steps, self.refine_step_size)
+        refined = refine_actions(self.critic.mean_q_and_gradient(features), means, self.refine_steps, self.refine_step_size)
         return (refined + actions - means).clamp(-1.0, 1.0)
 
     def _act_in_numpy(self, mean_q: NumpyMeanQ, deterministic: bool) -> th.Tensor:

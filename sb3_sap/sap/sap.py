@@ -449,7 +449,7 @@ class SAP(OffPolicyAlgorithm):
             if self.ent_coef_optimizer is not None:
                 entropy = self.policy_entropy(spread_states(replay_data.observations, ENTROPY_STATES))
                 stats["policy_entropy"].append(entropy)
-                stats["ent_coef_loss"].append(self._ent_coef_step(entropy, stats["at_bound"]))
+                stats["ent_coef_loss"].append(self._ent_coef_step(entropy, stats["ent_coef_at_bound"]))
 
             with th.no_grad():
                 target_q_values, next_q_values = self.soft_target(
@@ -552,44 +552,25 @@ class SAP(OffPolicyAlgorithm):
         return {"refine_gain": (q_and_gradient(refined)[0] - q_best).mean()}
 
     def _record(self, stats: dict[str, list[th.Tensor]]) -> None:
-        """Log a ``train`` call: the critic, alpha, and the particles' diagnostics (the paper's Fig. 1 among them)."""
+        """Log a ``train`` call under ``train/``: the means of its statistics, and the last particle step's diagnostics
+        (the paper's Fig. 1 among them; their ``policy_entropy`` only with a fixed alpha, which takes no alpha step)."""
         self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
         self.logger.record("train/ent_coef", self.policy.ent_coef_tensor.item())
-        learned = bool(stats["policy_entropy"])  # ent_coef="auto": an alpha step at each gradient step
-        if learned:
-            entropy = th.stack(stats["policy_entropy"]).mean().item()
-            fraction = th.stack(stats["at_bound"]).float().mean().item()
-            self.logger.record("train/ent_coef_loss", th.stack(stats["ent_coef_loss"]).mean().item())
-            self.logger.record("train/policy_entropy", entropy)
-            self.logger.record("train/ent_coef_at_bound", fraction)
-            if fraction > 0 and not self._ent_coef_bound_warned:
-                self._ent_coef_bound_warned = True
-                warnings.warn(
-                    f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The policy's "
-                    f"entropy ({entropy:.3f} nats) cannot reach target_entropy ({self.target_entropy_value:.3f}): this "
-                    "happens when several particles give the same action (d_min=0, resampling='none', or means "
-                    "stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows how often",
-                    RuntimeWarning,
-                )
-        if stats["critic_loss"]:
-            names = ("critic_loss", "q_mean", "target_softmax_entropy")
-            means = th.stack([th.stack(stats[name]) for name in names]).mean(dim=1).tolist()
-            self.logger.record("train/critic_loss", means[0])
-            self.logger.record("train/q_mean", means[1])
-            self.logger.record("train/target_softmax_entropy", means[2])
-        if self._particle_diagnostics:
-            diagnostics = {key: value.item() for key, value in self._particle_diagnostics.items()}
-            if not learned and "policy_entropy" in diagnostics:
-                # With a fixed alpha, the particle step's own softmax gives the acting policy's entropy, for free.
-                self.logger.record("train/policy_entropy", diagnostics["policy_entropy"])
-            self.logger.record("train/particle_mean_distance", diagnostics["mean_distance"])
-            self.logger.record("train/particle_close_pairs", diagnostics["close_pairs"])
-            self.logger.record("train/n_resampled", diagnostics["n_resampled"])
-            self.logger.record("train/sigma_mean", diagnostics["sigma_mean"])
-            self.logger.record("train/particle_on_bound", diagnostics["on_bound"])
-            self.logger.record("train/particle_mean_rms", diagnostics["mean_rms"])
-            if "refine_gain" in diagnostics:
-                self.logger.record("train/refine_gain", diagnostics["refine_gain"])
+        logged = {**self._particle_diagnostics, **{name: th.stack(values).float().mean() for name, values in stats.items()}}
+        # One read of the device for all of them.
+        values = th.stack([value.float() for value in logged.values()]).tolist() if logged else []
+        for name, value in zip(logged, values, strict=True):
+            self.logger.record(f"train/{name}", value)
+        if self.logger.name_to_value.get("train/ent_coef_at_bound", 0) > 0 and not self._ent_coef_bound_warned:
+            self._ent_coef_bound_warned = True
+            warnings.warn(
+                f"ent_coef='auto': alpha reached the end of its range {ENT_COEF_BOUNDS} and stays there. The policy's "
+                f"entropy ({self.logger.name_to_value['train/policy_entropy']:.3f} nats) cannot reach target_entropy "
+                f"({self.target_entropy_value:.3f}): this happens when several particles give the same action (d_min=0, "
+                "resampling='none', or means stacked on a bound of a 1-D action space). train/ent_coef_at_bound shows "
+                "how often",
+                RuntimeWarning,
+            )
 
     def set_parameters(
         self,
