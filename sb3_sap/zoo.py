@@ -19,11 +19,9 @@ NET_ARCH = {"small": [64, 64], "medium": [256, 256], "big": [400, 300], "paper":
 
 def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict) -> dict[str, Any]:
     """
-    Optuna sampler for SAP, in rl-zoo3's signature (``n_actions``, ``n_envs`` and ``additional_args`` unused). It
-    samples a fixed alpha and d_min, the particle set, the refinement, both learning rates, ``batch_size``, ``tau``,
-    ``gamma``, the Q network and the number of critics, in ranges that hold the paper's and the authors' values (their
-    batch of 100 aside: batches are powers of two) and SAP's defaults (or, for alpha and d_min, which follow rules,
-    their values on a 6-D task).
+    Optuna sampler for SAP, in rl-zoo3's signature (``n_actions``, ``n_envs`` and ``additional_args`` unused). Its
+    ranges hold the paper's and the authors' values (batches are powers of two) and SAP's defaults (for alpha and
+    d_min, which follow rules, their values on a 6-D task).
 
     :return: keyword arguments of :class:`sb3_sap.SAP`
     """

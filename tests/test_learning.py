@@ -17,7 +17,8 @@ def train_and_evaluate(env_id: str, n_timesteps: int | None = None, seed: int = 
     """:return: the mean deterministic return over 10 episodes, on an env seeded apart from the training's, of SAP
     trained on ``env_id`` with its ``sap.yml`` entry and ``overrides`` for ``n_timesteps`` (None: the entry's)"""
     params = {**load_hyperparams(env_id), **overrides}
-    budget = int(params.pop("n_timesteps")) if n_timesteps is None else n_timesteps
+    entry_budget = int(params.pop("n_timesteps"))
+    budget = entry_budget if n_timesteps is None else n_timesteps
     model = SAP(env=make_vec_env(env_id, n_envs=1, seed=seed), seed=seed, device="cpu", **params)
     model.learn(budget)
     mean_return, _ = evaluate_policy(model, make_vec_env(env_id, n_envs=1, seed=seed + 1000), n_eval_episodes=10)

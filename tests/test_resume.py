@@ -233,41 +233,17 @@ def test_load_of_a_fixed_model_with_auto_learns_from_its_alpha(tmp_path):
     assert alpha != pytest.approx(0.05) and abs(math.log(alpha / 0.05)) < 1.0
 
 
-# --- 5. non-finite rewards and observations -------------------------------------------------------
+# --- 5. non-finite observations ----------------------------------------------------------------------
 
 
-class BadValueEnv(gym.Env):
-    """Pendulum-like spaces; at step ``bad_at`` the reward or the observation is ``value``."""
-
-    observation_space = gym.spaces.Box(-1.0, 1.0, (3,), dtype=np.float32)
-    action_space = gym.spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-
-    def __init__(self, where: str, value: float, bad_at: int = 30) -> None:
-        self.where, self.value, self.bad_at, self.n_steps = where, value, bad_at, 0
-
-    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        super().reset(seed=seed)
-        return self.observation_space.sample(), {}
-
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        self.n_steps += 1
-        obs, reward = self.observation_space.sample(), 0.0
-        if self.n_steps == self.bad_at:
-            if self.where == "reward":
-                reward = self.value
-            else:
-                obs[1] = self.value
-        return obs, reward, False, self.n_steps % 10 == 0, {}
-
-
-@pytest.mark.parametrize("where", ["reward", "observation"])
 @pytest.mark.parametrize("value", [math.nan, math.inf])
-@pytest.mark.parametrize("bad_at", [25, 30], ids=["mid-episode", "last-step"])
-def test_a_non_finite_reward_or_observation_is_named(where, value, bad_at):
-    # At the last step of an episode, the observation that SAP learns from is the terminal one in infos.
-    model = SAP("MlpPolicy", BadValueEnv(where, value, bad_at), **{**SMALL, "learning_starts": 10})
-    with pytest.raises(ValueError, match=rf"non-finite (terminal )?{where} at step {bad_at}:.*VecCheckNan"):
-        model.learn(100)
+def test_predict_refuses_a_non_finite_observation(value):
+    # The argmax over NaN Q-values would still return a particle, as if nothing were wrong.
+    model = SAP("MlpPolicy", "Pendulum-v1", **SMALL)
+    observation = np.array([0.5, value, 0.0], dtype=np.float32)
+    with pytest.raises(ValueError, match=r"predict\(\) got a non-finite observation: \[0.5, (nan|inf), 0.0\]"):
+        model.predict(observation, deterministic=True)
+    model.predict(np.zeros(3, dtype=np.float32), deterministic=True)
 
 
 # --- 6. independent noise per row -----------------------------------------------------------------

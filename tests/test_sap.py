@@ -383,41 +383,14 @@ def test_env_check_accepts_the_test_envs():
     assert is_image_space(image_env.observation_space)
 
 
-def test_a_model_loaded_without_env_defers_its_replay_buffer(tmp_path):
-    model = small_sap(buffer_size=5000)
-    model.learn(100)
-    model.save(tmp_path / "sap.zip")
-    loaded = SAP.load(tmp_path / "sap.zip")
-    # Acting needs no replay buffer: only a one-slot stand-in is allocated, until the buffer's first use.
-    loaded.predict(np.zeros(3, dtype=np.float32), deterministic=True)
-    assert loaded._replay_buffer_deferred and loaded.__dict__["_replay_buffer"].buffer_size == 1
-    # The first use builds it whole, so what a caller adds (demonstrations, say) is kept, and training adds to it.
-    for _ in range(30):
-        observation = model.observation_space.sample()[None]
-        loaded.replay_buffer.add(observation, observation, np.zeros((1, 1)), np.ones(1), np.zeros(1), [{}])
-    assert loaded.replay_buffer.buffer_size == 5000 and loaded.replay_buffer.size() == 30
-    loaded.set_env(make_vec_env("Pendulum-v1"))
-    loaded.learn(60, reset_num_timesteps=False)
-    assert loaded.replay_buffer.size() == 90
-    # With an env at load time the buffer is built at once, as SB3 does.
-    with_env = SAP.load(tmp_path / "sap.zip", env=make_vec_env("Pendulum-v1"))
-    assert not with_env._replay_buffer_deferred and with_env.__dict__["_replay_buffer"].buffer_size == 5000
-    # A saved and loaded buffer takes the stand-in's place as it was.
-    model.save_replay_buffer(tmp_path / "buffer.pkl")
-    reloaded = SAP.load(tmp_path / "sap.zip")
-    reloaded.load_replay_buffer(tmp_path / "buffer.pkl")
-    assert reloaded.replay_buffer.size() == 100
-    np.testing.assert_array_equal(reloaded.replay_buffer.observations, model.replay_buffer.observations)
-
-
-def test_a_her_model_resumes_and_acts_when_loaded_without_env(tmp_path):
+def test_a_her_model_resumes_from_its_saved_buffer(tmp_path):
     env = BitFlippingEnv(n_bits=4, continuous=True, max_steps=4)
     her = dict(replay_buffer_class=HerReplayBuffer, replay_buffer_kwargs=dict(n_sampled_goal=2), buffer_size=1000)
     model = SAP("MultiInputPolicy", env, **{**SMALL, **her}, seed=0)
     model.learn(100)
     model.save(tmp_path / "sap.zip")
     model.save_replay_buffer(tmp_path / "buffer.pkl")
-    # With an env, the HER buffer loads back as it was saved, and training goes on from it.
+    # The HER buffer loads back as it was saved, and training goes on from it.
     resumed = SAP.load(tmp_path / "sap.zip", env=env)
     resumed.load_replay_buffer(tmp_path / "buffer.pkl")
     assert isinstance(resumed.replay_buffer, HerReplayBuffer) and resumed.replay_buffer.size() == 100
@@ -425,17 +398,6 @@ def test_a_her_model_resumes_and_acts_when_loaded_without_env(tmp_path):
         np.testing.assert_array_equal(resumed.replay_buffer.observations[key], values)
     resumed.learn(20, reset_num_timesteps=False)
     assert resumed.num_timesteps == 120
-    # Without one, it acts, and the buffer (which needs the env to recompute rewards) waits for set_env().
-    loaded = SAP.load(tmp_path / "sap.zip")
-    obs, _ = env.reset(seed=0)
-    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
-    with pytest.raises(ValueError, match="HerReplayBuffer needs an environment"):
-        loaded.save_replay_buffer(tmp_path / "empty.pkl")
-    with pytest.raises(ValueError, match="HerReplayBuffer needs an environment"):
-        loaded.replay_buffer.size()
-    loaded.set_env(env)
-    loaded.learn(60)
-    assert isinstance(loaded.replay_buffer, HerReplayBuffer) and loaded.replay_buffer.size() == 60
 
 
 # --- warm-up, episode ends, asymmetric bounds -------------------------------------------------------------

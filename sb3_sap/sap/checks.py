@@ -120,13 +120,8 @@ def check_hyperparameters(model: Any, policy_kwargs: dict[str, Any]) -> None:
 
 
 def check_policy_kwargs(policy_kwargs: dict[str, Any], **own: Any) -> None:
-    """
-    Raise a ValueError for a ``policy_kwargs`` key that SAP's own argument gives, unless it only repeats SAP's value,
-    as a model's ``policy_kwargs`` do.
-
-    :param policy_kwargs: the caller's ``policy_kwargs``
-    :param own: the values SAP gives the policy (``ent_coef``, ``particle_learning_rate``)
-    """
+    """Raise a ValueError for a key of the caller's ``policy_kwargs`` that SAP gives the policy from its own argument
+    (``own``: ``ent_coef``, ``particle_learning_rate``), unless it repeats SAP's value, as a model's ``policy_kwargs`` do."""
     for name, value in own.items():
         if name in policy_kwargs and policy_kwargs[name] != value:
             raise ValueError(
@@ -150,20 +145,3 @@ def non_finite(name: str, value: np.ndarray | dict[str, np.ndarray]) -> tuple[st
         if np.issubdtype(array.dtype, np.floating) and not np.isfinite(array).all():
             return (name if key is None else f"{name}[{key!r}]"), array
     return None
-
-
-def check_finite(name: str, value: np.ndarray | dict[str, np.ndarray] | None, step: int) -> None:
-    """
-    Raise a ValueError when an observation or a reward from the environment holds a NaN or an infinity.
-
-    :param name: what the value is (``"reward"``, ``"observation"``)
-    :param value: an array with one row per env, or a dict of them
-    :param step: the model's ``num_timesteps``, for the message
-    """
-    found = None if value is None else non_finite(name, value)
-    if found is not None:
-        raise ValueError(
-            f"The environment returned a non-finite {found[0]} at step {step}: {found[1].tolist()}. "
-            "SAP would learn a NaN Q from it. Wrap the environment in SB3's VecCheckNan(env, raise_exception=True) "
-            "to find the step and action that produced it"
-        )

@@ -429,30 +429,14 @@ POLICY_SETTING_DEFAULTS: dict[str, Any] = {
 class CnnPolicy(ActionParticlePolicy):
     """ActionParticlePolicy with a NatureCNN features extractor, for image observations."""
 
-    def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN,
-        **kwargs: Any,
-    ) -> None:
-        super().__init__(
-            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
-        )
+    def __init__(self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = NatureCNN, **kwargs: Any) -> None:
+        super().__init__(*args, **{**kwargs, "features_extractor_class": features_extractor_class})
 
 
 class MultiInputPolicy(ActionParticlePolicy):
     """ActionParticlePolicy with a CombinedExtractor, for Dict observations."""
 
     def __init__(
-        self,
-        observation_space: spaces.Space,
-        action_space: spaces.Box,
-        lr_schedule: Schedule,
-        features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor,
-        **kwargs: Any,
+        self, *args: Any, features_extractor_class: type[BaseFeaturesExtractor] = CombinedExtractor, **kwargs: Any
     ) -> None:
-        super().__init__(
-            observation_space, action_space, lr_schedule, features_extractor_class=features_extractor_class, **kwargs
-        )
+        super().__init__(*args, **{**kwargs, "features_extractor_class": features_extractor_class})

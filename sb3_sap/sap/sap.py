@@ -11,9 +11,7 @@ from typing import Any, ClassVar, TypeVar, cast
 
 import numpy as np
 import torch as th
-from gymnasium import spaces
-from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.noise import ActionNoise
 from stable_baselines3.common.off_policy_algorithm import OffPolicyAlgorithm
 from stable_baselines3.common.policies import BasePolicy
@@ -21,13 +19,11 @@ from stable_baselines3.common.preprocessing import get_action_dim
 from stable_baselines3.common.save_util import load_from_zip_file
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, PyTorchObs, Schedule
 from stable_baselines3.common.utils import FloatSchedule, get_parameters_by_name, polyak_update, update_learning_rate
-from stable_baselines3.her.her_replay_buffer import HerReplayBuffer
 from torch.nn import functional as F
 
 from sb3_sap.sap.checks import (
     ENT_COEF_BOUNDS,
     check_action_space,
-    check_finite,
     check_hyperparameters,
     check_policy_kwargs,
     parse_ent_coef,
@@ -156,7 +152,6 @@ class SAP(OffPolicyAlgorithm):
     critic: ParticleCritic
     critic_target: ParticleCritic
     particles: ActionParticles
-    _replay_buffer_deferred: bool = False
 
     def __init__(
         self,
@@ -264,16 +259,7 @@ class SAP(OffPolicyAlgorithm):
             "ent_coef": self.initial_ent_coef,
             "particle_learning_rate": self.particle_lr_schedule(1),
         }
-        # A model loaded without an env only to act (rl-zoo3's enjoy, a deployed controller) gets a one-slot stand-in
-        # for SB3's replay buffer, never handed out, and builds the real one at its first use (replay_buffer).
-        deferred = self.env is None and self.replay_buffer is None
-        if deferred:
-            stand_in: type[ReplayBuffer] = (
-                DictReplayBuffer if isinstance(self.observation_space, spaces.Dict) else ReplayBuffer
-            )
-            self.replay_buffer = stand_in(1, self.observation_space, self.action_space, device=self.device, n_envs=self.n_envs)
         super()._setup_model()
-        self._replay_buffer_deferred = deferred
 
         self.critic = self.policy.critic
         self.critic_target = self.policy.critic_target
@@ -286,8 +272,7 @@ class SAP(OffPolicyAlgorithm):
         if self.target_precision_ is None:
             self.target_precision_, reason = resolve_precision(self.target_precision, self.device, self.critic.relu_heads)
             if self.verbose >= 1:
-                resolved = f"the soft target runs in {self.target_precision_} ({reason})"
-                print(f"SAP: target_precision={self.target_precision!r}: {resolved}")
+                print(f"SAP: target_precision={self.target_precision!r} runs in {self.target_precision_} ({reason})")
         self.target_evaluator = ParticleQEvaluator(self.critic_target, self.target_precision_)
         self._setup_ent_coef()
         # Whatever loads the policy's weights (set_parameters, SAP.load, policy.load_state_dict), alpha and the
@@ -305,39 +290,6 @@ class SAP(OffPolicyAlgorithm):
             self._apply_log_ent_coef()
             self._entropy_evaluator.sync()
         self.target_evaluator.sync()
-
-    @property
-    def replay_buffer(self) -> ReplayBuffer | None:
-        """The replay buffer; a model loaded without an env replaces its stand-in here, at the first use, as SB3 builds it."""
-        if self._replay_buffer_deferred:
-            replay_buffer_kwargs = dict(self.replay_buffer_kwargs)
-            assert self.replay_buffer_class is not None, "_setup_model() chooses the class before any buffer exists"
-            if issubclass(self.replay_buffer_class, HerReplayBuffer):
-                if self.env is None:
-                    raise ValueError(
-                        "replay_buffer_class=HerReplayBuffer needs an environment to build its buffer: pass env to load() "
-                        "or call set_env() first"
-                    )
-                replay_buffer_kwargs["env"] = self.env
-            self.replay_buffer = self.replay_buffer_class(
-                self.buffer_size,
-                self.observation_space,
-                self.action_space,
-                device=self.device,
-                n_envs=self.n_envs,
-                optimize_memory_usage=self.optimize_memory_usage,
-                **replay_buffer_kwargs,
-            )
-            self._replay_buffer_deferred = False
-        return self.__dict__.get("_replay_buffer")
-
-    @replay_buffer.setter
-    def replay_buffer(self, replay_buffer: ReplayBuffer | None) -> None:
-        self.__dict__["_replay_buffer"] = replay_buffer
-
-    def load_replay_buffer(self, path: str | pathlib.Path | io.BufferedIOBase, truncate_last_traj: bool = True) -> None:
-        self._replay_buffer_deferred = False  # the loaded buffer takes the stand-in's place
-        super().load_replay_buffer(path, truncate_last_traj)
 
     def _setup_ent_coef(self) -> None:
         self.log_ent_coef: th.Tensor | None = None
@@ -408,27 +360,6 @@ class SAP(OffPolicyAlgorithm):
         if action_noise is not None:
             scaled_action = np.clip(scaled_action + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled_action), scaled_action
-
-    def _setup_learn(self, *args: Any, **kwargs: Any) -> tuple[int, BaseCallback]:
-        result = super()._setup_learn(*args, **kwargs)
-        check_finite("observation", self._last_obs, self.num_timesteps)
-        return result
-
-    def _store_transition(
-        self,
-        replay_buffer: ReplayBuffer,
-        buffer_action: np.ndarray,
-        new_obs: np.ndarray | dict[str, np.ndarray],
-        reward: np.ndarray,
-        dones: np.ndarray,
-        infos: list[dict[str, Any]],
-    ) -> None:
-        # A NaN in the buffer would surface much later, as a NaN Q deep inside the policy.
-        check_finite("reward", reward, self.num_timesteps)
-        check_finite("observation", new_obs, self.num_timesteps)
-        for info in infos:
-            check_finite("terminal observation", info.get("terminal_observation"), self.num_timesteps)
-        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
         self.policy.set_training_mode(True)
@@ -620,10 +551,9 @@ class SAP(OffPolicyAlgorithm):
 
     def _excluded_save_params(self) -> list[str]:
         # What _setup_model derives again on load; log alpha travels in the policy's buffers.
-        derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target"]
+        derived = ["critic", "critic_target", "particles", "batch_norm_stats", "batch_norm_stats_target", "d_min_"]
         derived += ["_critic_params", "_critic_target_params", "_particle_diagnostics", "target_evaluator"]
-        derived += ["_entropy_evaluator", "_replay_buffer", "_replay_buffer_deferred", "d_min_"]
-        derived += ["initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
+        derived += ["_entropy_evaluator", "initial_ent_coef", "learn_ent_coef", "log_ent_coef", "_ent_coef_bound_warned"]
         return [*super()._excluded_save_params(), *derived]
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
