@@ -81,13 +81,14 @@ class Run:
 def load_runs(study: str | Path, running: bool = False) -> dict[tuple[str, str], list[Run]]:
     """
     :param study: the study's name or folder (:mod:`benchmarks.study`)
-    :param running: also the runs still going, as far as they went (:mod:`benchmarks.run` with checkpoints)
+    :param running: also the runs still going and those given up (status ``stopped``), as far as they went
+        (:mod:`benchmarks.run` with checkpoints)
     :return: every finished run with evaluations, by (algorithm folder, env), sorted by seed
     """
     folder = study_folder(study)
     evaluations = read_evaluations(folder)
     groups: dict[tuple[str, str], list[Run]] = {}
-    statuses = ("finished", "running") if running else ("finished",)
+    statuses = ("finished", "running", "stopped") if running else ("finished",)
     for name, record in read_runs(folder).items():
         if record.get("status") not in statuses or name not in evaluations:
             continue
