@@ -197,11 +197,10 @@ def missing(groups: dict[tuple[str, str], list[Run]]) -> list[str]:
 
 
 def describe(runs: list[Run]) -> str:
-    """:return: budget, seeds, machine and command of a set of runs, for a caption"""
+    """:return: budget, seeds and machines of a set of runs, for a caption"""
     steps = sorted({run.record["n_timesteps"] for run in runs if run.record["n_timesteps"]})
     seeds = sorted({run.record["seed"] for run in runs})
     machines = sorted({run.record["machine"] for run in runs})
-    commands = sorted({run.record["command"] for run in runs})
     # Pendulum-v1 is evaluated more often than the MuJoCo tasks, so one caption can cover several settings.
     eval_freqs = sorted({run.record["eval_freq"] for run in runs})
     eval_episodes = sorted({run.record["eval_episodes"] for run in runs})
@@ -209,7 +208,8 @@ def describe(runs: list[Run]) -> str:
         f"Budget: {', '.join(f'{s:,}' for s in steps) or '-'} steps; seeds {seeds}; "
         f"evaluation every {' or '.join(f'{f:,}' for f in eval_freqs)} steps, "
         f"{' or '.join(str(e) for e in eval_episodes)} episodes.  \n"
-        f"Machine: {'; '.join(machines)} (1 thread per run).  \nRuns made by: " + "; ".join(f"`{c}`" for c in commands)
+        f"Machine: {'; '.join(machines)} (1 thread per run).  \nEach run's command as it was typed: `command` in "
+        "the study's `runs.csv`."
     )
 
 

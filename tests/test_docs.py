@@ -122,18 +122,16 @@ def test_the_house_files_exist(name):
 BENCHMARK_COMMAND = re.compile(r"python -m (benchmarks(?:\.\w+)?)((?:[ \t]+[^`\n]*)?)")
 FENCED = re.compile(r"^```[^\n]*\n(.*?)^```", re.MULTILINE | re.DOTALL)
 INLINE = re.compile(r"`([^`]+)`")
-# The report's record of the commands that made a table's runs, as they were typed.
-RUNS_MADE_BY = re.compile(r"^Runs made by: .*$", re.MULTILINE)
 PLACEHOLDERS = {"task": "HalfCheetah-v4", "measure": "speed"}
 
 
 def documented_commands() -> list[tuple[Path, str, list[str]]]:
     """:return: (file, module, arguments) of every ``python -m benchmarks...`` command written in the README,
-    CONTRIBUTING, the docs and the studies' READMEs, but for the report's records of the commands that ran"""
+    CONTRIBUTING, the docs and the studies' READMEs"""
     files = [README, ROOT / "CONTRIBUTING.md", *pages(), *sorted(RESULTS.glob("*/README.md"))]
     found = []
     for path in files:
-        text = RUNS_MADE_BY.sub("", path.read_text())
+        text = path.read_text()
         code = [*FENCED.findall(text), *(span.replace("\n", " ") for span in INLINE.findall(FENCED.sub("", text)))]
         for module, arguments in (command for block in code for command in BENCHMARK_COMMAND.findall(block)):
             # A template's <placeholder> stands for a value of its kind.
