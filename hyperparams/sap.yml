@@ -4,7 +4,7 @@
 #   paper   - Kang, Lee and Oh, IROS 2019
 #   authors - their code and scripts (rllab-snu/soft_action_particle_method)
 #   zoo     - rl-zoo3's sac.yml for the same task (budget, warm-up)
-#   tuned   - a tuning run, with its command (the docs' benchmarks page has the studies)
+#   tuned   - a tuning run, with its command (CHANGELOG.md's list of studies says where its records are)
 # SAP's class defaults are the default entry's values below. Every entry lists its values in full, so that the
 # file reads on its own and an entry does not change when a class default does.
 # d_min is a Euclidean distance here (paper, eq. 9).
@@ -14,12 +14,12 @@
 default: &short_budget
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
-  learning_starts: 10000            # authors, zoo
+  learning_starts: 10000            # zoo; the authors' warm-up (their gradient steps start at 100)
   batch_size: 256                   # tuned on HalfCheetah-v4
   learning_rate: !!float 1.66e-3    # tuned on HalfCheetah-v4
   particle_learning_rate: !!float 1.9e-3  # tuned on HalfCheetah-v4
   tau: 0.0106                       # tuned on HalfCheetah-v4
-  gamma: 0.99                       # authors, zoo; 0.9995 (the 30k tuning's) lets Q lag its target past 200k steps
+  gamma: 0.99                       # authors, zoo; with 0.9995 HalfCheetah-v4 falls at 290k (the million study)
   ent_coef: 'auto'                  # as SAC's; chosen on Swimmer-v4, checked on HalfCheetah-v4 and Hopper-v4
   d_min: 'auto'                     # follows N, the dimension and particle_init_range (0.475 on HalfCheetah-v4)
   particle_update_interval: 50      # tuned on HalfCheetah-v4

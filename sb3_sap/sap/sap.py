@@ -132,8 +132,9 @@ class SAP(OffPolicyAlgorithm):
         and Hopper) or ``"none"``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation runs (``fast.ParticleQEvaluator``): ``"float32"``
-        (the critic itself), ``"bfloat16"`` (Q within about 0.1%) or ``"auto"``: bfloat16 where the hardware multiplies
-        it fast, chosen once, kept in ``target_precision_`` and by a saved model, and printed at ``verbose=1``
+        (the critic itself), ``"bfloat16"`` (Q within 2% of its spread, typically 0.1%) or ``"auto"``: bfloat16 where
+        the hardware multiplies it fast, chosen once, kept in ``target_precision_`` and by a saved model, and printed
+        at ``verbose=1``
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: arguments of the policy (``net_arch``, ``n_particles``, ``refine_steps``, ...)
