@@ -65,7 +65,7 @@ Hopper-v4:
 # gamma 0.999).
 Swimmer-v4:
   <<: *short_budget
-  gamma: 0.9995                     # chosen on seed 0 only: 147.1 at 50k steps, where 0.99 scores 44.4
+  gamma: 0.9995                     # seed 0 at 50k: 147.1, 0.99 44.4; held-out 30/40: 49.8, 28.7, 0.99 45.2, 44.4
 
 Walker2d-v4:
   <<: *short_budget
