@@ -208,9 +208,16 @@ def describe(runs: list[Run]) -> str:
         f"Budget: {', '.join(f'{s:,}' for s in steps) or '-'} steps; seeds {seeds}; "
         f"evaluation every {' or '.join(f'{f:,}' for f in eval_freqs)} steps, "
         f"{' or '.join(str(e) for e in eval_episodes)} episodes.  \n"
-        f"Machine: {'; '.join(machines)} (1 thread per run).  \nEach run's command as it was typed: `command` in "
+        f"{machines_line(machines)} (1 thread per run).  \nEach run's command as it was typed: `command` in "
         "the study's `runs.csv`."
     )
+
+
+def machines_line(machines: list[str]) -> str:
+    """:return: a caption's line of the machines that made the runs; each machine's own fields are joined by "; "."""
+    if len(machines) == 1:
+        return f"Machine: {machines[0]}"
+    return "Machines: " + " / ".join(f"({i}) {machine}" for i, machine in enumerate(machines, 1))
 
 
 def budget_rule(runs: list[Run]) -> str:

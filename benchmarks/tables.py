@@ -21,7 +21,7 @@ from benchmarks.protocol import (
     BUDGET_RULE,
     CHEETAH,
 )
-from benchmarks.records import Run, describe, label, load_runs, random_score, sap_folders
+from benchmarks.records import Run, describe, label, load_runs, machines_line, random_score, sap_folders
 from benchmarks.training import count_parameters
 from sb3_sap import PAPER_HYPERPARAMS, SAP
 
@@ -216,7 +216,7 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
         "evaluations and checkpoints excluded, one torch thread each, beside up to five other runs on the machine's two "
         "cores: a record of the runs, not a comparison of speeds (the speed study is). Normalised: "
         "(SAP - random) / (SAC - random) of the scores, SAC of the same seed.  ",
-        f"Machine: {'; '.join(machines)}.  ",
+        f"{machines_line(machines)}.  ",
         f"Code: {', '.join(f'`{commit[:7]}{commit[40:]}`' for commit in commits)}.",
     ]
     if out is not None:

@@ -283,6 +283,13 @@ def test_a_caption_names_every_evaluation_setting():
     assert "seeds [0, 10]; evaluation every 2,000 or 5,000 steps, 10 episodes." in caption
 
 
+def test_a_caption_keeps_its_machines_apart():
+    first, second = a_run(0), a_run(10)
+    first.record["machine"], second.record["machine"] = "cpu A; torch 2", "cpu B; torch 2"
+    assert "Machine: cpu A; torch 2 (1 thread per run)" in describe([first])
+    assert "Machines: (1) cpu A; torch 2 / (2) cpu B; torch 2 (1 thread per run)" in describe([first, second])
+
+
 def test_fig3ab_sets_the_entry_beside_the_particle_counts(tmp_path, monkeypatch):
     legends: dict[str, list[str]] = {}
 
