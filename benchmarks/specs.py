@@ -54,6 +54,7 @@ def suite(study: str, budgets: dict[str, int] = SUITE) -> Table:
     return Table(f"{study}/README.md", study, "suite", {"records": study, "budgets": budgets})
 
 
+SCREENS = [50_000, 100_000, 150_000, 200_000, 300_000]
 # Item 4 of the suite, "does the particle update matter?": the defaults with fixed particles.
 FIXED_TASKS = {task: SUITE[task] for task in ("Reacher-v4", CHEETAH)}
 TABLES = [
@@ -66,6 +67,13 @@ TABLES = [
     suite("humanoid", {"Humanoid-v4": 50_000}),
     # learn(1e6): the defaults against SAC at the paper's budget, finished or as far as the runs went.
     Table("million/README.md", "million", "long_runs", {"records": "million", "envs": [CHEETAH, "Swimmer-v4"]}),
+    # Screens of one setting each at up to 300k steps, beside the long runs of the same task and seed.
+    Table(
+        "long-run-screens/README.md",
+        "screens",
+        "screens",
+        {"records": "long-run-screens", "baseline": "million", "steps": SCREENS},
+    ),
     # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),

@@ -226,3 +226,59 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
             if long_run_diagnostics(groups, env_id, out / records / f"diagnostics_{env_id}.png"):
                 lines += ["", f"![Training log, {env_id}](diagnostics_{env_id}.png)"]
     return lines
+
+
+def screens(records: str, baseline: str, steps: list[int], last: int = 5) -> list[str]:
+    """
+    Screens of one setting each, as far as each went: one study per screen under ``records``, its SAP runs beside the
+    ``baseline`` study's SAP runs (``hyperparams/sap.yml``'s entry for the task) and SAC runs of the same task and seed.
+
+    :param records: the folder of the screens' studies, relative to ``benchmarks/results``
+    :param baseline: the study of SAP's and SAC's long runs
+    :param steps: the steps whose evaluation the table shows
+    :param last: how many evaluations a score averages, up to the screen's last one
+    :return: the lines of the section
+    """
+    long_runs = load_runs(baseline, running=True)
+
+    def score(run: Run, end: int) -> float | None:
+        """:return: the mean of the run's last ``last`` evaluations up to step ``end``, None if it did not reach it"""
+        reached = run.returns[run.timesteps <= end]
+        return float(reached[-last:].mean()) if end in run.timesteps else None
+
+    def cell(value: float | None) -> str:
+        return "-" if value is None else f"{value:.1f}"
+
+    header = ["screen", "task", "seed", "setting", "status", "steps", *(f"{step // 1000}k" for step in steps)]
+    header += [f"mean of last {last}", "entry", "SAC"]
+    rows = [header, ["---"] * len(header)]
+    runs = []
+    for folder in sorted(path for path in (RESULTS / records).iterdir() if path.is_dir()):
+        for (algo, env_id), group in load_runs(folder, running=True).items():
+            for run in group if algo.startswith("sap") else []:
+                runs.append(run)
+                seed, end = run.record["seed"], int(run.timesteps[-1])
+                peers = [
+                    next((peer for peer in long_runs.get((name, env_id), []) if peer.record["seed"] == seed), None)
+                    for name in ("sap", "sac")
+                ]
+                setting = ", ".join(f"{key} {value}" for key, value in run.record.get("hyperparams", {}).items())
+                row = [f"`{folder.name}`", env_id, str(seed), setting, run.record["status"], f"{end:,}"]
+                row += [
+                    cell(float(run.returns[run.timesteps == step][0]) if step in run.timesteps else None) for step in steps
+                ]
+                row += [cell(score(run, end)), *(cell(None if peer is None else score(peer, end)) for peer in peers)]
+                rows.append(row)
+    if not runs:
+        return [f"Missing: no screens in `{records}` yet."]
+    machines = sorted({run.record["machine"] for run in runs})
+    return [
+        *("| " + " | ".join(row) + " |" for row in rows),
+        "",
+        f"Records: `{shown(RESULTS / records)}`, a study per screen; entry and SAC: `{shown(RESULTS / baseline)}`. "
+        f"Evaluation every {runs[0].record['eval_freq']:,} steps over {runs[0].record['eval_episodes']} episodes "
+        "(deterministic). Setting: what the screen's `-params` change from `hyperparams/sap.yml`'s entry for the task. "
+        f"Mean of last {last}: the screen's last {last} evaluations; entry and SAC: the long runs' SAP and SAC of the same "
+        f"seed, their last {last} evaluations up to the same step (- where the run did not reach it).  ",
+        f"{machines_line(machines)}.",
+    ]

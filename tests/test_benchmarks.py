@@ -658,3 +658,23 @@ def test_the_long_run_table_normalises_sap_and_its_variants_against_sac_of_the_s
     # Each against SAC at the steps both reached: (40 - -10) / (15 - -10) and (15 - -10) / (5 - -10).
     assert rows[0].split(" | ")[7] == "2.00 at 30,000"
     assert rows[1].split(" | ")[7] == "1.67 at 20,000"
+
+
+def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_step(tmp_path):
+    def add(folder: Path, algo: str, returns: list[float], seed: int = 0, hyperparams: dict | None = None) -> None:
+        buffer = io.BytesIO()
+        np.savez(buffer, timesteps=10_000 * np.arange(1, len(returns) + 1), results=np.array(returns)[:, None])
+        record = {"folder": algo, "algo": algo, "env_id": ENV, "seed": seed, "status": "running", "config": {}, "machine": "m"}
+        record |= {"commit": "c" * 40, "eval_freq": 10_000, "eval_episodes": 1, "hyperparams": hyperparams or {}}
+        study.add_run(folder, record, buffer.getvalue())
+
+    add(tmp_path / "long", "sap", [1.0, 2.0, 3.0, 4.0])
+    add(tmp_path / "long", "sac", [10.0, 20.0])
+    add(tmp_path / "screens" / "lr", "sap", [5.0, 7.0, 9.0], hyperparams={"learning_rate": 0.0003})
+    add(tmp_path / "screens" / "other-seed", "sap", [5.0], seed=30)
+    lines = tables.screens(str(tmp_path / "screens"), str(tmp_path / "long"), steps=[10_000, 30_000], last=2)
+    rows = [line.split(" | ") for line in lines if line.startswith("| `")]
+    # The lr screen at 30k: its evaluations at 10k and 30k, its last two (8.0), the entry's last two up to 30k (2.5);
+    # SAC stopped at 20k, so it has none at 30k. The other seed has no long runs.
+    assert rows[0][3:] == ["learning_rate 0.0003", "running", "30,000", "5.0", "9.0", "8.0", "2.5", "- |"]
+    assert rows[1][2] == "30" and rows[1][-2:] == ["-", "- |"]
