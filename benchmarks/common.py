@@ -19,7 +19,7 @@ REGENERATE = "python -m benchmarks all"
 
 def machine_description() -> str:
     """
-    :return: CPU model (and whether it has AMX), logical CPUs, torch and its thread count, Python, numpy
+    :return: CPU model (and whether it has AMX or else AVX-512), logical CPUs, torch and its thread count, Python, numpy
     """
     cpu = platform.processor() or platform.machine()
     cpuinfo = Path("/proc/cpuinfo")
@@ -27,8 +27,9 @@ def machine_description() -> str:
         lines = cpuinfo.read_text().splitlines()
         names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
         flags = next((line for line in lines if line.startswith("flags")), "")
-        amx = " (AMX)" if "amx_bf16" in flags else ""
-        cpu = f"{names[0] if names else cpu}{amx}, {len(names)} logical CPUs"
+        # The widest matrix units: float results, and so a run's course, can differ between machines that differ in them.
+        units = " (AMX)" if "amx_bf16" in flags.split() else " (AVX-512)" if "avx512f" in flags.split() else ""
+        cpu = f"{names[0] if names else cpu}{units}, {len(names)} logical CPUs"
     return (
         f"{cpu}; torch {th.__version__}, {th.get_num_threads()} intra-op threads; "
         f"Python {platform.python_version()}; numpy {np.__version__}"
