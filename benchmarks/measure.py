@@ -1,6 +1,6 @@
 """Re-measure the timings of ``benchmarks/results`` into measurement records; ``python -m benchmarks all`` renders them.
 
-Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,export} [options]``.
+Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,export,greedy} [options]``.
 Measure on an otherwise idle machine: a second busy core changes a rate by up to 4x.
 
 - ``fast-paths``: what each fast path of ``sb3_sap.sap.fast`` buys: the defaults with it, and with its reference.
@@ -9,8 +9,11 @@ Measure on an otherwise idle machine: a second busy core changes a rate by up to
 - ``profile``: where one step goes, phase by phase, at the defaults and with the paper's configuration.
 - ``acting``: one observation's predict() latency by N, in numpy and through torch's batched path.
 - ``export``: size and one-observation latency of SAP's exported policy next to SAC's exported actor.
+- ``greedy``: not a timing: a trained run's return from its particles against the argmax of its Q over a grid of
+  the action box (``--checkpoint``, a run's checkpoint folder), into ``long-run-screens``.
 
-Each writes its record as ``<study>/<section>.json`` (the study ``speed``, ``package`` for ``export``).
+Each writes its record as ``<study>/<section>.json`` (the study ``speed``, ``package`` for ``export``,
+``long-run-screens`` for ``greedy``).
 
 Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
 entry), lives in one process with one torch thread (``--threads`` sets another count), and is first run past
@@ -21,6 +24,7 @@ they are runs of :mod:`benchmarks.run`.
 
 import argparse
 import contextlib
+import json
 import statistics
 import tempfile
 import time
@@ -43,7 +47,7 @@ from sb3_sap.sap.fast import resolve_precision
 from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
 
 # The study each measure writes into, under benchmarks/results.
-STUDIES = {"export": "package"}
+STUDIES = {"export": "package", "greedy": "long-run-screens"}
 ROOT = Path(__file__).resolve().parents[1]
 OFF_POLICY_SLICE = 50  # steps of one timed slice off-policy; on-policy, one rollout and its update
 
@@ -426,12 +430,92 @@ def fast_paths(args: argparse.Namespace, folder: Path) -> None:
     write_measurement(args.out / "fast-paths.json", provenance(setting), columns, rows, after)
 
 
+def greedy(args: argparse.Namespace, folder: Path) -> None:
+    """
+    Whether acting holds a trained SAP back: over the same deterministic episodes, the return of its particles (with
+    the refinement it trained with, without it, and with a longer climb) against the argmax of its critic's Q over a
+    grid of the whole action box, with and without the particles among the grid's points.
+    """
+    import gymnasium as gym
+
+    from benchmarks.checkpoint import latest
+
+    if args.checkpoint is None or (checkpoint := latest(args.checkpoint)) is None:
+        raise SystemExit(f"--checkpoint: no complete checkpoint of a run in {args.checkpoint}")
+    spec = json.loads((args.checkpoint / "spec.json").read_text())["spec"]
+    model = SAP.load(checkpoint / "model.zip", device="cpu")
+    policy, env = model.policy, gym.make(spec["env_id"])
+    axis = th.linspace(-1.0, 1.0, args.grid)
+    grid = th.cartesian_prod(*[axis] * policy.action_space.shape[0]).reshape(-1, policy.action_space.shape[0])
+    if len(grid) > 20_000:
+        raise SystemExit(
+            f"--grid: {args.grid} points per axis make {len(grid):,} actions in {policy.action_space.shape[0]} dims"
+        )
+    means = policy.particles.means.detach()
+
+    def argmax_q(actions: th.Tensor) -> Callable[[np.ndarray], tuple[np.ndarray, float]]:
+        def act(obs: np.ndarray) -> tuple[np.ndarray, float]:
+            with th.no_grad():
+                features = policy.critic.extract_features(th.as_tensor(obs[None]), policy.critic.features_extractor)
+                q = policy.critic.q_particles(features, actions).mean(dim=0)[0]
+                gain = q.max() - policy.critic.q_particles(features, means).mean(dim=0)[0].max()
+            return actions[int(q.argmax())].numpy(), float(gain)
+
+        return act
+
+    def particles(refine_steps: int) -> Callable[[np.ndarray], tuple[np.ndarray, float]]:
+        def act(obs: np.ndarray) -> tuple[np.ndarray, float]:
+            policy.refine_steps = refine_steps
+            scaled = policy.scale_action(model.predict(obs, deterministic=True)[0])
+            return scaled, float("nan")
+
+        return act
+
+    trained = policy.refine_steps
+    variants = {
+        f"particles, refined {trained} steps (as trained)": particles(trained),
+        "particles, not refined": particles(0),
+        "particles, refined 50 steps": particles(50),
+        f"argmax of Q over a {' x '.join([str(args.grid)] * means.shape[1])} grid": argmax_q(grid),
+        "argmax of Q over the grid and the particles": argmax_q(th.cat([grid, means])),
+    }
+    rows = []
+    for name, act in variants.items():
+        returns, gains, on_bound = [], [], []
+        for episode in range(args.episodes):
+            obs, _ = env.reset(seed=args.seed + episode)
+            total, done = 0.0, False
+            while not done:
+                action, gain = act(obs.astype(np.float32))
+                gains.append(gain)
+                on_bound.append(float(np.abs(action).max() >= 1.0 - 1e-6))
+                obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action))
+                total, done = total + float(reward), terminated or truncated
+            returns.append(total)
+        gain_cell = "-" if np.isnan(gains).all() else f"{np.mean(gains):.3f}"
+        rows.append([name, f"{np.mean(returns):.1f} ± {np.std(returns):.1f}", gain_cell, f"{np.mean(on_bound):.2f}"])
+    policy.refine_steps = trained
+    setting = (
+        f"{spec['env_id']}, the run `{args.checkpoint.parent.name}/{args.checkpoint.name}` "
+        f"(-params {spec['hyperparams'] or 'none'}) "
+        f"at {model.num_timesteps:,} steps, its checkpoint; {args.episodes} deterministic episodes, seeds {args.seed} to "
+        f"{args.seed + args.episodes - 1}, the same for every row."
+    )
+    columns = ["acting", "return (mean ± std)", "Q above the best particle", "actions on a bound"]
+    after = [
+        "",
+        "Q above the best particle: the chosen action's Q (mean of the critics) less the best particle mean's, per step.",
+    ]
+    write_measurement(args.out / f"{args.name}.json", provenance(setting), columns, rows, after)
+
+
 MEASURES = {
     "fast-paths": fast_paths,
     "speed": speed,
     "profile": profile,
     "acting": acting,
     "export": export,
+    "greedy": greedy,
 }
 
 
@@ -447,7 +531,11 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         help="speed: only the rows whose names start with one of these (SAC's is always timed)",
     )
-    parser.add_argument("--name", default="speed", help="speed: the record's section, speed/<name>.json")
+    parser.add_argument("--name", default="speed", help="speed, greedy: the record's section, <study>/<name>.json")
+    parser.add_argument("--checkpoint", type=Path, help="greedy: a run's checkpoint folder (benchmarks.run --checkpoint-dir)")
+    parser.add_argument("--grid", type=int, default=11, help="greedy: grid points per action dimension")
+    parser.add_argument("--episodes", type=int, default=10, help="greedy: evaluation episodes")
+    parser.add_argument("--seed", type=int, default=0, help="greedy: the first episode's seed")
     parser.add_argument(
         "--out", type=Path, default=None, help="the folder of the measurement record (default: its study's folder)"
     )

@@ -678,3 +678,25 @@ def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_ste
     # SAC stopped at 20k, so it has none at 30k. The other seed has no long runs.
     assert rows[0][3:] == ["learning_rate 0.0003", "running", "30,000", "5.0", "9.0", "8.0", "2.5", "- |"]
     assert rows[1][2] == "30" and rows[1][-2:] == ["-", "- |"]
+
+
+def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q_on_the_same_episodes(tmp_path):
+    args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--eval-freq", "100"])
+    (spec,) = run.build_grid(args)
+    checkpointing = run.Checkpointing(100, tmp_path / "checkpoints", keep=True)
+    run.run_grid([spec], tmp_path / "logs", workers=1, checkpointing=checkpointing, study=tmp_path / "study")
+    folder = tmp_path / "checkpoints" / run.run_name(spec)
+    common = ["--episodes", "1", "--out", str(tmp_path / "out"), "--name", "probe"]
+    measure.main(["greedy", "--checkpoint", str(folder), "--grid", "3", *common])
+    record = json.loads((tmp_path / "out" / "probe.json").read_text())
+    assert "at 100 steps" in record["before"][2], "the latest checkpoint: at 100 steps of the 200"
+    rows = {row[0]: row[1:] for row in record["rows"]}
+    # Pendulum-v1 has one action dimension: a grid of three points. With the particles among the points, the argmax
+    # is at least the best particle's Q.
+    assert list(rows)[3] == "argmax of Q over a 3 grid"
+    for name, (_, gain, on_bound) in rows.items():
+        assert 0.0 <= float(on_bound) <= 1.0
+        assert (gain == "-") == name.startswith("particles")
+    assert float(rows["argmax of Q over the grid and the particles"][1]) >= 0.0
+    with pytest.raises(SystemExit, match="--checkpoint"):
+        measure.main(["greedy", "--checkpoint", str(tmp_path / "none"), *common])
