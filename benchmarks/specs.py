@@ -74,6 +74,9 @@ TABLES = [
         "screens",
         {"records": "long-run-screens", "baseline": "million", "steps": SCREENS},
     ),
+    # Whether acting holds a screen's run back: its particles against the argmax of its Q over the action box.
+    measured("long-run-screens", "greedy-gamma-0.9999", "greedy"),
+    measured("long-run-screens", "greedy-lr-3e-4", "greedy"),
     # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),
