@@ -504,7 +504,8 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     columns = ["acting", "return (mean ± std)", "Q above the best particle", "actions on a bound"]
     after = [
         "",
-        "Q above the best particle: the chosen action's Q (mean of the critics) less the best particle mean's, per step.",
+        "Q above the best particle: the chosen action's Q (mean of the critics) less the best particle mean's, per step. "
+        "Actions on a bound: the share of steps whose action has a coordinate on a bound of the box.",
     ]
     write_measurement(args.out / f"{args.name}.json", provenance(setting), columns, rows, after)
 
