@@ -26,9 +26,9 @@ def machine_description() -> str:
     if cpuinfo.exists():
         lines = cpuinfo.read_text().splitlines()
         names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
-        flags = next((line for line in lines if line.startswith("flags")), "")
+        flags = next((line for line in lines if line.startswith("flags")), "").split()
         # The widest matrix units: float results, and so a run's course, can differ between machines that differ in them.
-        units = " (AMX)" if "amx_bf16" in flags.split() else " (AVX-512)" if "avx512f" in flags.split() else ""
+        units = " (AMX)" if "amx_bf16" in flags else " (AVX-512)" if "avx512f" in flags else ""
         cpu = f"{names[0] if names else cpu}{units}, {len(names)} logical CPUs"
     return (
         f"{cpu}; torch {th.__version__}, {th.get_num_threads()} intra-op threads; "

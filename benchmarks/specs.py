@@ -54,6 +54,7 @@ def suite(study: str, budgets: dict[str, int] = SUITE) -> Table:
     return Table(f"{study}/README.md", study, "suite", {"records": study, "budgets": budgets})
 
 
+# The steps whose evaluations the table of the long-run screens shows.
 SCREENS = [50_000, 100_000, 150_000, 200_000, 300_000]
 # Item 4 of the suite, "does the particle update matter?": the defaults with fixed particles.
 FIXED_TASKS = {task: SUITE[task] for task in ("Reacher-v4", CHEETAH)}
