@@ -1,12 +1,15 @@
 """The method, pinned: seeded short runs of the defaults, made on the code of 2026-12-23 (commit 42a2a7c).
 
 A change that should not change what SAP computes (a refactor, a faster path) keeps these numbers. The tolerances
-absorb float32 rounding (a reordered sum, another CPU's kernels: one ulp of one weight at the start moves the
-1,000-step returns by about 2e-6), not a change of the method. A change of the method updates the pins, and says so.
+absorb float32 rounding (a reordered sum), not a change of the method. A change of the method updates the pins, and
+says so. The first gradient steps hold on any CPU; over 1,000 steps the rounding of torch's vectorised kernels, which
+it picks for the CPU (``torch.backends.cpu.get_cpu_capability()``; ``ATEN_CPU_CAPABILITY=avx2`` forces AVX2), moves
+an episode's return by up to 1.4%, so the long run has one pin for each kernel set.
 """
 
 import numpy as np
 import pytest
+import torch
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
@@ -24,7 +27,10 @@ FIRST_LOSSES = [
     15.14634323, 13.22003937, 22.29974747, 19.88743591,
 ]  # fmt: skip
 ACTIONS_AFTER = [[1.9816842], [0.4801216], [0.20594883], [0.7316842]]
-RETURNS_AT_1000 = [-1154.551139, -1124.472881, -1212.396409]
+RETURNS_AT_1000 = {
+    "AVX2": [-1154.551139, -1124.472881, -1212.396409],
+    "AVX512": [-1155.015614, -1124.464404, -1195.886016],
+}
 ENT_COEF_AT_1000 = 0.27872803807258606
 
 
@@ -46,9 +52,12 @@ def test_the_first_gradient_steps_are_pinned():
 
 @pytest.mark.slow
 def test_a_seeded_short_run_is_pinned():
+    kernels = torch.backends.cpu.get_cpu_capability()
+    if kernels not in RETURNS_AT_1000:
+        pytest.skip(f"no pin for torch's {kernels} kernels: run with ATEN_CPU_CAPABILITY=avx2")
     model = SAP("MlpPolicy", "Pendulum-v1", **PINNED)
     model.learn(1000)
     env = make_vec_env("Pendulum-v1", n_envs=1, seed=100)
     returns, _ = evaluate_policy(model, env, n_eval_episodes=3, deterministic=True, return_episode_rewards=True)
-    np.testing.assert_allclose(returns, RETURNS_AT_1000, rtol=1e-3)
+    np.testing.assert_allclose(returns, RETURNS_AT_1000[kernels], rtol=1e-3)
     assert model.policy.ent_coef_tensor.item() == pytest.approx(ENT_COEF_AT_1000, rel=1e-3)
