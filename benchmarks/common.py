@@ -19,7 +19,8 @@ REGENERATE = "python -m benchmarks all"
 
 def machine_description() -> str:
     """
-    :return: CPU model (and whether it has AMX or else AVX-512), logical CPUs, torch and its thread count, Python, numpy
+    :return: CPU model (and whether it has AMX or else AVX-512), logical CPUs, torch with the vectorised kernels it
+        picked (``ATEN_CPU_CAPABILITY`` sets them) and its thread count, Python, numpy
     """
     cpu = platform.processor() or platform.machine()
     cpuinfo = Path("/proc/cpuinfo")
@@ -27,11 +28,13 @@ def machine_description() -> str:
         lines = cpuinfo.read_text().splitlines()
         names = [line.split(":", 1)[1].strip() for line in lines if line.startswith("model name")]
         flags = next((line for line in lines if line.startswith("flags")), "").split()
-        # The widest matrix units: float results, and so a run's course, can differ between machines that differ in them.
+        # The widest vector and matrix units: float results, and so a run's course, can differ between machines that
+        # differ in them, through the kernels torch picks for them.
         units = " (AMX)" if "amx_bf16" in flags else " (AVX-512)" if "avx512f" in flags else ""
         cpu = f"{names[0] if names else cpu}{units}, {len(names)} logical CPUs"
+    kernels = th.backends.cpu.get_cpu_capability()
     return (
-        f"{cpu}; torch {th.__version__}, {th.get_num_threads()} intra-op threads; "
+        f"{cpu}; torch {th.__version__} ({kernels} kernels), {th.get_num_threads()} intra-op threads; "
         f"Python {platform.python_version()}; numpy {np.__version__}"
     )
 

@@ -463,24 +463,21 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
 
         return act
 
-    def particles(refine_steps: int) -> Callable[[np.ndarray], tuple[np.ndarray, float]]:
-        def act(obs: np.ndarray) -> tuple[np.ndarray, float]:
-            policy.refine_steps = refine_steps
-            scaled = policy.scale_action(model.predict(obs, deterministic=True)[0])
-            return scaled, float("nan")
+    def particles(obs: np.ndarray) -> tuple[np.ndarray, float]:
+        return policy.scale_action(model.predict(obs, deterministic=True)[0]), float("nan")
 
-        return act
-
+    # Each row: how it acts, and the refine_steps the policy acts with (the grid's rows do not use them).
     trained = policy.refine_steps
     variants = {
-        f"particles, refined {trained} steps (as trained)": particles(trained),
-        "particles, not refined": particles(0),
-        "particles, refined 50 steps": particles(50),
-        f"argmax of Q over a {' x '.join([str(args.grid)] * means.shape[1])} grid": argmax_q(grid),
-        "argmax of Q over the grid and the particles": argmax_q(th.cat([grid, means])),
+        f"particles, refined {trained} steps (as trained)": (particles, trained),
+        "particles, not refined": (particles, 0),
+        "particles, refined 50 steps": (particles, 50),
+        f"argmax of Q over a {' x '.join([str(args.grid)] * means.shape[1])} grid": (argmax_q(grid), trained),
+        "argmax of Q over the grid and the particles": (argmax_q(th.cat([grid, means])), trained),
     }
     rows = []
-    for name, act in variants.items():
+    for name, (act, refine_steps) in variants.items():
+        policy.refine_steps = refine_steps
         returns, gains, on_bound = [], [], []
         for episode in range(args.episodes):
             obs, _ = env.reset(seed=args.seed + episode)
