@@ -10,7 +10,8 @@ Measure on an otherwise idle machine: a second busy core changes a rate by up to
 - ``acting``: one observation's predict() latency by N, in numpy and through torch's batched path.
 - ``export``: size and one-observation latency of SAP's exported policy next to SAC's exported actor.
 - ``greedy``: not a timing: a trained run's return from its particles against the argmax of its Q over a grid of
-  the action box (``--checkpoint``, a run's checkpoint folder), into ``long-run-screens``.
+  the action box (``--checkpoint``, a run's checkpoint folder; ``--step``, one of its checkpoints), into
+  ``long-run-screens``.
 
 Each writes its record as ``<study>/<section>.json`` (the study ``speed``, ``package`` for ``export``,
 ``long-run-screens`` for ``greedy``).
@@ -438,10 +439,14 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     """
     import gymnasium as gym
 
-    from benchmarks.checkpoint import latest
+    from benchmarks.checkpoint import checkpoints
 
-    if args.checkpoint is None or (checkpoint := latest(args.checkpoint)) is None:
+    found = {int(path.name.split("-")[1]): path for path in checkpoints(args.checkpoint)} if args.checkpoint else {}
+    if not found:
         raise SystemExit(f"--checkpoint: no complete checkpoint of a run in {args.checkpoint}")
+    if args.step is not None and args.step not in found:
+        raise SystemExit(f"--step: no complete checkpoint at step {args.step} in {args.checkpoint} (it has {sorted(found)})")
+    checkpoint = found[max(found) if args.step is None else args.step]
     spec = json.loads((args.checkpoint / "spec.json").read_text())["spec"]
     model = SAP.load(checkpoint / "model.zip", device="cpu")
     policy, env = model.policy, gym.make(spec["env_id"])
@@ -531,6 +536,7 @@ def parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--name", default="speed", help="speed, greedy: the record's section, <study>/<name>.json")
     parser.add_argument("--checkpoint", type=Path, help="greedy: a run's checkpoint folder (benchmarks.run --checkpoint-dir)")
+    parser.add_argument("--step", type=int, help="greedy: the checkpoint's step (default: the newest)")
     parser.add_argument("--grid", type=int, default=11, help="greedy: grid points per action dimension")
     parser.add_argument("--episodes", type=int, default=10, help="greedy: evaluation episodes")
     parser.add_argument("--seed", type=int, default=0, help="greedy: the first episode's seed")

@@ -700,3 +700,7 @@ def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q
     assert float(rows["argmax of Q over the grid and the particles"][1]) >= 0.0
     with pytest.raises(SystemExit, match="--checkpoint"):
         measure.main(["greedy", "--checkpoint", str(tmp_path / "none"), *common])
+    with pytest.raises(SystemExit, match="--step: no complete checkpoint at step 50"):
+        measure.main(["greedy", "--checkpoint", str(folder), "--step", "50", *common])
+    measure.main(["greedy", "--checkpoint", str(folder), "--step", "100", "--grid", "3", *common])
+    assert "at 100 steps" in json.loads((tmp_path / "out" / "probe.json").read_text())["before"][2]
