@@ -435,7 +435,8 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     """
     Whether acting holds a trained SAP back: over the same deterministic episodes, the return of its particles (with
     the refinement it trained with, without it, and with a longer climb) against the argmax of its critic's Q over a
-    grid of the whole action box, with and without the particles among the grid's points.
+    grid of the whole action box, with and without the particles among the grid's points; and its particles chosen
+    and refined by the target critic (the Polyak average of the critic) in place of the critic.
     """
     import gymnasium as gym
 
@@ -471,18 +472,23 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     def particles(obs: np.ndarray) -> tuple[np.ndarray, float]:
         return policy.scale_action(model.predict(obs, deterministic=True)[0]), float("nan")
 
-    # Each row: how it acts, and the refine_steps the policy acts with (the grid's rows do not use them).
+    # Each row: how it acts, the refine_steps the policy acts with (the grid's rows do not use them), and the weights
+    # its critic acts with. Loading weights copies them into the critic's own tensors, which acting in numpy views.
     trained = policy.refine_steps
+    online = {name: value.clone() for name, value in policy.critic.state_dict().items()}
+    target = policy.critic_target.state_dict()
     variants = {
-        f"particles, refined {trained} steps (as trained)": (particles, trained),
-        "particles, not refined": (particles, 0),
-        "particles, refined 50 steps": (particles, 50),
-        f"argmax of Q over a {' x '.join([str(args.grid)] * means.shape[1])} grid": (argmax_q(grid), trained),
-        "argmax of Q over the grid and the particles": (argmax_q(th.cat([grid, means])), trained),
+        f"particles, refined {trained} steps (as trained)": (particles, trained, online),
+        "particles, not refined": (particles, 0, online),
+        "particles, refined 50 steps": (particles, 50, online),
+        f"argmax of Q over a {' x '.join([str(args.grid)] * means.shape[1])} grid": (argmax_q(grid), trained, online),
+        "argmax of Q over the grid and the particles": (argmax_q(th.cat([grid, means])), trained, online),
+        f"particles, refined {trained} steps, by the target critic": (particles, trained, target),
     }
     rows = []
-    for name, (act, refine_steps) in variants.items():
+    for name, (act, refine_steps, weights) in variants.items():
         policy.refine_steps = refine_steps
+        policy.critic.load_state_dict(weights)
         returns, gains, on_bound = [], [], []
         for episode in range(args.episodes):
             obs, _ = env.reset(seed=args.seed + episode)
@@ -497,6 +503,7 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
         gain_cell = "-" if np.isnan(gains).all() else f"{np.mean(gains):.3f}"
         rows.append([name, f"{np.mean(returns):.1f} ± {np.std(returns):.1f}", gain_cell, f"{np.mean(on_bound):.2f}"])
     policy.refine_steps = trained
+    policy.critic.load_state_dict(online)
     setting = (
         f"{spec['env_id']}, the run `{args.checkpoint.parent.name}/{args.checkpoint.name}` "
         f"(-params {spec['hyperparams'] or 'none'}) "

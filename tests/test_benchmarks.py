@@ -698,6 +698,9 @@ def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q
         assert 0.0 <= float(on_bound) <= 1.0
         assert (gain == "-") == name.startswith("particles")
     assert float(rows["argmax of Q over the grid and the particles"][1]) >= 0.0
+    # The last row acts by the Polyak average of the critic, which after the run's updates is another function.
+    (first, as_trained), (last, by_target) = (record["rows"][i][:2] for i in (0, -1))
+    assert first.endswith("(as trained)") and last.endswith("by the target critic") and by_target != as_trained
     with pytest.raises(SystemExit, match="--checkpoint"):
         measure.main(["greedy", "--checkpoint", str(tmp_path / "none"), *common])
     with pytest.raises(SystemExit, match="--step: no complete checkpoint at step 50"):
