@@ -37,6 +37,8 @@ MODEL = "model.zip"
 BUFFER = "replay_buffer.pkl"
 STATE = "state.pkl"
 SPEC = "spec.json"
+# Where a run that keeps its models (``--keep-models``) keeps each older checkpoint's model, as ``step-<k>.zip``.
+MODELS = "models"
 # Attributes of an environment layer that are not its state: the layers it wraps, MuJoCo's model and data (whose
 # state is taken with mj_getState), the renderer, the monitor's open file, constructor arguments.
 NOT_STATE = frozenset(
@@ -66,12 +68,14 @@ class CheckpointOptions:
     :param progress_folder: where the run's record so far (``record.json``, ``evaluations.npz``) is written at every
         checkpoint, None for nowhere
     :param study: the study whose tables get the run's record so far at every checkpoint (:mod:`benchmarks.study`)
+    :param keep_models: keep the model of each checkpoint that a newer one replaces, in ``directory / MODELS``
     """
 
     directory: Path
     freq: int
     progress_folder: Path | None = None
     study: Path | None = None
+    keep_models: bool = False
 
 
 def layers(venv: VecEnv) -> Iterator[Any]:
@@ -169,7 +173,9 @@ def latest(directory: Path) -> Path | None:
     return found[-1] if found else None
 
 
-def write_checkpoint(directory: Path, model: Any, callbacks: list[BaseCallback], extra: dict[str, Any]) -> Path:
+def write_checkpoint(
+    directory: Path, model: Any, callbacks: list[BaseCallback], extra: dict[str, Any], keep_models: bool = False
+) -> Path:
     """
     Write a checkpoint of a run between two rollouts.
 
@@ -177,6 +183,8 @@ def write_checkpoint(directory: Path, model: Any, callbacks: list[BaseCallback],
     :param model: the model being trained
     :param callbacks: the run's callbacks (the evaluation callback's results are kept)
     :param extra: more of the run's own state (timings), handed back by ``restore``
+    :param keep_models: move the model of the checkpoint this one replaces to ``directory / MODELS`` before removing
+        the rest of it
     :return: the checkpoint's folder
     """
     final = directory / f"step-{model.num_timesteps:09d}"
@@ -210,8 +218,18 @@ def write_checkpoint(directory: Path, model: Any, callbacks: list[BaseCallback],
     os.replace(partial, final)
     for older in checkpoints(directory):
         if older != final:
+            if keep_models and (older / MODEL).exists():
+                (directory / MODELS).mkdir(exist_ok=True)
+                os.replace(older / MODEL, directory / MODELS / f"{older.name}.zip")
             shutil.rmtree(older, ignore_errors=True)
     return final
+
+
+def kept_models(directory: Path) -> dict[int, Path]:
+    """:return: the model of every checkpoint of a run by its step: those kept in ``MODELS`` and the complete
+    checkpoints'"""
+    kept = {int(path.stem.split("-")[1]): path for path in (directory / MODELS).glob("step-*.zip")}
+    return kept | {int(path.name.split("-")[1]): path / MODEL for path in checkpoints(directory)}
 
 
 def run_files(model: Any, callbacks: list[BaseCallback]) -> dict[str, Any]:
@@ -291,7 +309,7 @@ class RunCheckpoint(BaseCallback):
         if steps // self.options.freq > self.last // self.options.freq:
             self.last = steps
             start = time.perf_counter()
-            write_checkpoint(self.options.directory, self.model, self.callbacks, self.extra())
+            write_checkpoint(self.options.directory, self.model, self.callbacks, self.extra(), self.options.keep_models)
             self.seconds += time.perf_counter() - start
             logs = {Path(output.file.name).name: read_handle(output.file) for output in csv_formats(self.model)}
             write_progress(self.options, self.record(), self.callbacks, logs.get("progress.csv"))

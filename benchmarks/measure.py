@@ -440,16 +440,15 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     """
     import gymnasium as gym
 
-    from benchmarks.checkpoint import checkpoints
+    from benchmarks.checkpoint import SPEC, kept_models
 
-    found = {int(path.name.split("-")[1]): path for path in checkpoints(args.checkpoint)} if args.checkpoint else {}
+    found = kept_models(args.checkpoint) if args.checkpoint else {}
     if not found:
         raise SystemExit(f"--checkpoint: no complete checkpoint of a run in {args.checkpoint}")
     if args.step is not None and args.step not in found:
-        raise SystemExit(f"--step: no complete checkpoint at step {args.step} in {args.checkpoint} (it has {sorted(found)})")
-    checkpoint = found[max(found) if args.step is None else args.step]
-    spec = json.loads((args.checkpoint / "spec.json").read_text())["spec"]
-    model = SAP.load(checkpoint / "model.zip", device="cpu")
+        raise SystemExit(f"--step: no model of a checkpoint at step {args.step} in {args.checkpoint} (it has {sorted(found)})")
+    spec = json.loads((args.checkpoint / SPEC).read_text())["spec"]
+    model = SAP.load(found[max(found) if args.step is None else args.step], device="cpu")
     policy, env = model.policy, gym.make(spec["env_id"])
     axis = th.linspace(-1.0, 1.0, args.grid)
     grid = th.cartesian_prod(*[axis] * policy.action_space.shape[0]).reshape(-1, policy.action_space.shape[0])
@@ -543,7 +542,11 @@ def parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--name", default="speed", help="speed, greedy: the record's section, <study>/<name>.json")
     parser.add_argument("--checkpoint", type=Path, help="greedy: a run's checkpoint folder (benchmarks.run --checkpoint-dir)")
-    parser.add_argument("--step", type=int, help="greedy: the checkpoint's step (default: the newest)")
+    parser.add_argument(
+        "--step",
+        type=int,
+        help="greedy: the checkpoint's step, a kept model's too (benchmarks.run --keep-models); default: the newest",
+    )
     parser.add_argument("--grid", type=int, default=11, help="greedy: grid points per action dimension")
     parser.add_argument("--episodes", type=int, default=10, help="greedy: evaluation episodes")
     parser.add_argument("--seed", type=int, default=0, help="greedy: the first episode's seed")

@@ -14,7 +14,8 @@ Long runs: ``--checkpoint-freq N`` writes a checkpoint of each run every N steps
 the checkout by default), and the run's record so far into ``<log-folder>/running/`` and its study (status
 ``running``). The same command run again
 resumes every unfinished run from its last complete checkpoint, with the same evaluations as a run never stopped;
-a finished run's checkpoints are deleted unless ``--keep-checkpoints``.
+a finished run's checkpoints are deleted unless ``--keep-checkpoints``. ``--keep-models`` keeps the model of every
+checkpoint (without its replay buffer), for ``python -m benchmarks.measure greedy --step``.
 """
 
 import argparse
@@ -32,7 +33,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from benchmarks.checkpoint import DEFAULT_DIRECTORY, SPEC, CheckpointOptions
+from benchmarks.checkpoint import DEFAULT_DIRECTORY, MODEL, MODELS, SPEC, CheckpointOptions, checkpoints
 from benchmarks.common import command_line
 from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
 from benchmarks.study import add_run, read_runs, run_id, study_folder
@@ -117,11 +118,13 @@ class Checkpointing:
     :param freq: steps between two checkpoints of a run
     :param directory: the folder of every run's checkpoints (each run in a folder of its own)
     :param keep: keep a finished run's checkpoints
+    :param keep_models: keep the model of every checkpoint, after the run too
     """
 
     freq: int
     directory: Path = DEFAULT_DIRECTORY
     keep: bool = False
+    keep_models: bool = False
 
     def options(self, spec: RunSpec, log_folder: Path, study: Path | None = None) -> CheckpointOptions | None:
         """
@@ -140,13 +143,21 @@ class Checkpointing:
             )
         directory.mkdir(parents=True, exist_ok=True)
         found.write_text(json.dumps(identity, indent=2) + "\n")
-        return CheckpointOptions(directory, self.freq, log_folder / RUNNING / run_name(spec), study)
+        return CheckpointOptions(directory, self.freq, log_folder / RUNNING / run_name(spec), study, self.keep_models)
 
     def finish(self, spec: RunSpec, log_folder: Path) -> None:
-        """A run is saved: its record so far goes, and its checkpoints unless they are kept."""
+        """A run is saved: its record so far goes, and its checkpoints unless they are kept (its models stay where they
+        are kept)."""
         shutil.rmtree(log_folder / RUNNING / run_name(spec), ignore_errors=True)
-        if not self.keep:
+        if self.keep:
+            return
+        if not self.keep_models:
             shutil.rmtree(self.directory / run_name(spec), ignore_errors=True)
+            return
+        for found in checkpoints(self.directory / run_name(spec)):
+            (found.parent / MODELS).mkdir(exist_ok=True)
+            os.replace(found / MODEL, found.parent / MODELS / f"{found.name}.zip")
+            shutil.rmtree(found, ignore_errors=True)
 
 
 def save(log_folder: Path, result: dict[str, Any]) -> Path:
@@ -337,6 +348,11 @@ def parser() -> argparse.ArgumentParser:
         "--checkpoint-dir", type=Path, default=DEFAULT_DIRECTORY, help=f"where checkpoints go (default: {DEFAULT_DIRECTORY})"
     )
     parser.add_argument("--keep-checkpoints", action="store_true", help="keep a finished run's checkpoints")
+    parser.add_argument(
+        "--keep-models",
+        action="store_true",
+        help="keep the model of every checkpoint, without its replay buffer (benchmarks.measure greedy --step)",
+    )
     return parser
 
 
@@ -345,14 +361,17 @@ def main(argv: list[str] | None = None) -> Summary:
     :param argv: command-line arguments
     :return: what happened to each run
     """
-    args = parser().parse_args(argv)
+    command = parser()
+    args = command.parse_args(argv)
+    if args.keep_models and args.checkpoint_freq is None:
+        command.error("--keep-models keeps the models of checkpoints: it needs --checkpoint-freq")
     specs = build_grid(args)
     # SIGTERM (a job scheduler's stop, ``kill``) unwinds like Ctrl-C, so that the pool stops its runs.
     previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     try:
         checkpointing = None
         if args.checkpoint_freq is not None:
-            checkpointing = Checkpointing(args.checkpoint_freq, args.checkpoint_dir, args.keep_checkpoints)
+            checkpointing = Checkpointing(args.checkpoint_freq, args.checkpoint_dir, args.keep_checkpoints, args.keep_models)
         study = study_folder(args.study) if args.study else None
         log_folder = args.log_folder or LOG_FOLDERS / (study.name if study else "runs")
         summary = run_grid(specs, log_folder, args.ray_address, args.workers, command_line(), checkpointing, study)

@@ -681,15 +681,18 @@ def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_ste
 
 
 def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q_on_the_same_episodes(tmp_path):
-    args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--eval-freq", "100"])
+    args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "300", "--eval-freq", "100"])
     (spec,) = run.build_grid(args)
-    checkpointing = run.Checkpointing(100, tmp_path / "checkpoints", keep=True)
+    # The run keeps the model of each checkpoint (at 100 and 200 steps), and nothing else of them once it is done.
+    checkpointing = run.Checkpointing(100, tmp_path / "checkpoints", keep_models=True)
     run.run_grid([spec], tmp_path / "logs", workers=1, checkpointing=checkpointing, study=tmp_path / "study")
     folder = tmp_path / "checkpoints" / run.run_name(spec)
+    assert sorted(path.name for path in folder.iterdir()) == ["models", "spec.json"]
+    assert sorted(path.name for path in (folder / "models").iterdir()) == ["step-000000100.zip", "step-000000200.zip"]
     common = ["--episodes", "1", "--out", str(tmp_path / "out"), "--name", "probe"]
     measure.main(["greedy", "--checkpoint", str(folder), "--grid", "3", *common])
     record = json.loads((tmp_path / "out" / "probe.json").read_text())
-    assert "at 100 steps" in record["before"][2], "the latest checkpoint: at 100 steps of the 200"
+    assert "at 200 steps" in record["before"][2], "the newest checkpoint: at 200 steps of the 300"
     rows = {row[0]: row[1:] for row in record["rows"]}
     # Pendulum-v1 has one action dimension: a grid of three points. With the particles among the points, the argmax
     # is at least the best particle's Q.
@@ -703,7 +706,13 @@ def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q
     assert first.endswith("(as trained)") and last.endswith("by the target critic") and by_target != as_trained
     with pytest.raises(SystemExit, match="--checkpoint"):
         measure.main(["greedy", "--checkpoint", str(tmp_path / "none"), *common])
-    with pytest.raises(SystemExit, match="--step: no complete checkpoint at step 50"):
+    with pytest.raises(SystemExit, match="--step: no model of a checkpoint at step 50"):
         measure.main(["greedy", "--checkpoint", str(folder), "--step", "50", *common])
     measure.main(["greedy", "--checkpoint", str(folder), "--step", "100", "--grid", "3", *common])
     assert "at 100 steps" in json.loads((tmp_path / "out" / "probe.json").read_text())["before"][2]
+
+
+def test_keep_models_needs_checkpoints(capsys):
+    with pytest.raises(SystemExit) as stop:
+        run.main(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--keep-models"])
+    assert stop.value.code == 2 and "--keep-models" in capsys.readouterr().err

@@ -122,7 +122,7 @@ def test_the_house_files_exist(name):
 BENCHMARK_COMMAND = re.compile(r"python -m (benchmarks(?:\.\w+)?)((?:[ \t]+[^`\n]*)?)")
 FENCED = re.compile(r"^```[^\n]*\n(.*?)^```", re.MULTILINE | re.DOTALL)
 INLINE = re.compile(r"`([^`]+)`")
-PLACEHOLDERS = {"task": "HalfCheetah-v4", "measure": "speed"}
+PLACEHOLDERS = {"task": "HalfCheetah-v4", "measure": "speed", "folder": "checkpoints", "step": "10000"}
 
 
 def documented_commands() -> list[tuple[Path, str, list[str]]]:
