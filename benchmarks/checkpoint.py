@@ -218,11 +218,16 @@ def write_checkpoint(
     os.replace(partial, final)
     for older in checkpoints(directory):
         if older != final:
-            if keep_models and (older / MODEL).exists():
-                (directory / MODELS).mkdir(exist_ok=True)
-                os.replace(older / MODEL, directory / MODELS / f"{older.name}.zip")
-            shutil.rmtree(older, ignore_errors=True)
+            remove(older, keep_model=keep_models)
     return final
+
+
+def remove(checkpoint: Path, keep_model: bool = False) -> None:
+    """Remove a checkpoint; with ``keep_model``, its model goes first to its run's ``MODELS`` as ``step-<k>.zip``."""
+    if keep_model and (checkpoint / MODEL).exists():
+        (checkpoint.parent / MODELS).mkdir(exist_ok=True)
+        os.replace(checkpoint / MODEL, checkpoint.parent / MODELS / f"{checkpoint.name}.zip")
+    shutil.rmtree(checkpoint, ignore_errors=True)
 
 
 def kept_models(directory: Path) -> dict[int, Path]:

@@ -33,7 +33,7 @@ from typing import Any
 
 from tqdm.auto import tqdm
 
-from benchmarks.checkpoint import DEFAULT_DIRECTORY, MODEL, MODELS, SPEC, CheckpointOptions, checkpoints
+from benchmarks.checkpoint import DEFAULT_DIRECTORY, SPEC, CheckpointOptions, checkpoints, remove
 from benchmarks.common import command_line
 from benchmarks.protocol import ALGOS, AUTHORS_SEEDS, VARIANTS, variant_spec
 from benchmarks.study import add_run, read_runs, run_id, study_folder
@@ -149,15 +149,11 @@ class Checkpointing:
         """A run is saved: its record so far goes, and its checkpoints unless they are kept (its models stay where they
         are kept)."""
         shutil.rmtree(log_folder / RUNNING / run_name(spec), ignore_errors=True)
-        if self.keep:
-            return
-        if not self.keep_models:
+        if self.keep_models and not self.keep:
+            for found in checkpoints(self.directory / run_name(spec)):
+                remove(found, keep_model=True)
+        elif not self.keep:
             shutil.rmtree(self.directory / run_name(spec), ignore_errors=True)
-            return
-        for found in checkpoints(self.directory / run_name(spec)):
-            (found.parent / MODELS).mkdir(exist_ok=True)
-            os.replace(found / MODEL, found.parent / MODELS / f"{found.name}.zip")
-            shutil.rmtree(found, ignore_errors=True)
 
 
 def save(log_folder: Path, result: dict[str, Any]) -> Path:
