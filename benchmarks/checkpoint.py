@@ -159,12 +159,17 @@ def eval_callbacks(callbacks: list[BaseCallback]) -> list[EvalCallback]:
     return [callback for callback in callbacks if isinstance(callback, EvalCallback)]
 
 
+def step_of(path: Path) -> int:
+    """:return: the step of a checkpoint's folder ``step-<k>`` or of its kept model ``step-<k>.zip``"""
+    return int(path.stem.split("-")[1])
+
+
 def checkpoints(directory: Path) -> list[Path]:
     """:return: the complete checkpoints in ``directory``, oldest first"""
     if not directory.is_dir():
         return []
     found = [path for path in directory.glob("step-*") if path.is_dir() and not path.name.endswith(".tmp")]
-    return sorted((path for path in found if (path / STATE).exists()), key=lambda path: int(path.name.split("-")[1]))
+    return sorted((path for path in found if (path / STATE).exists()), key=step_of)
 
 
 def latest(directory: Path) -> Path | None:
@@ -233,8 +238,8 @@ def remove(checkpoint: Path, keep_model: bool = False) -> None:
 def kept_models(directory: Path) -> dict[int, Path]:
     """:return: the model of every checkpoint of a run by its step: those kept in ``MODELS`` and the complete
     checkpoints'"""
-    kept = {int(path.stem.split("-")[1]): path for path in (directory / MODELS).glob("step-*.zip")}
-    return kept | {int(path.name.split("-")[1]): path / MODEL for path in checkpoints(directory)}
+    kept = {step_of(path): path for path in (directory / MODELS).glob("step-*.zip")}
+    return kept | {step_of(path): path / MODEL for path in checkpoints(directory)}
 
 
 def run_files(model: Any, callbacks: list[BaseCallback]) -> dict[str, Any]:
