@@ -149,10 +149,12 @@ class Checkpointing:
         """A run is saved: its record so far goes, and its checkpoints unless they are kept (its models stay where they
         are kept)."""
         shutil.rmtree(log_folder / RUNNING / run_name(spec), ignore_errors=True)
-        if self.keep_models and not self.keep:
+        if self.keep:
+            return
+        if self.keep_models:
             for found in checkpoints(self.directory / run_name(spec)):
                 remove(found, keep_model=True)
-        elif not self.keep:
+        else:
             shutil.rmtree(self.directory / run_name(spec), ignore_errors=True)
 
 

@@ -75,7 +75,7 @@ TABLES = [
         "screens",
         {"records": "long-run-screens", "baseline": "million", "steps": SCREENS},
     ),
-    # Whether acting holds a screen's run back: its particles against the argmax of its Q over the action box.
+    # Whether acting holds a long run back: its particles against the argmax of its Q over the action box, at one checkpoint.
     measured("long-run-screens", "greedy-gamma-0.9999", "greedy"),
     measured("long-run-screens", "greedy-lr-3e-4", "greedy"),
     measured("long-run-screens", "greedy-entry-410k", "greedy"),
