@@ -1,6 +1,7 @@
 # SAP hyperparameters in rl-zoo3's format, loaded by `python -m rl_zoo3.train --algo sap` without
-# --conf-file. Every entry is meant for short budgets; the paper's and the authors' settings (chosen for 1M
-# steps) are in sap_paper.yml beside this file. Where each value comes from is said beside it:
+# --conf-file. The entries were tuned at short budgets (50k steps or less) and serve every budget: the million
+# study (benchmarks/results/million) runs HalfCheetah-v4's and Swimmer-v4's at 1M. The paper's and the authors'
+# settings (chosen for 1M steps) are in sap_paper.yml beside this file. Where each value comes from is said beside it:
 #   paper   - Kang, Lee and Oh, IROS 2019
 #   authors - their code and scripts (rllab-snu/soft_action_particle_method)
 #   zoo     - rl-zoo3's sac.yml for the same task (budget, warm-up)
@@ -11,7 +12,7 @@
 
 # What `--algo sap` uses on a task without an entry, and the base of the entries below that were not tuned
 # on their own task: HalfCheetah-v4's tuned values, with the authors' gamma. They are SAP's class defaults too.
-default: &short_budget
+default: &default_entry
   n_timesteps: !!float 1e6          # authors, zoo
   policy: 'MlpPolicy'
   learning_starts: 10000            # zoo; the authors' warm-up (their gradient steps start at 100)
@@ -55,24 +56,24 @@ Pendulum-v1:
 #     --storage benchmarks/results/tuning/sap-HalfCheetah-v4-30k.log --study-name sap-HalfCheetah-v4-30k
 #     -params learning_starts:3000 -f logs --no-optim-plots --seed 1 --device cpu
 HalfCheetah-v4:
-  <<: *short_budget
+  <<: *default_entry
 
 # The other tasks: the default entry, not tuned on them, with zoo's budgets (Swimmer-v4 with one value of its own).
 Hopper-v4:
-  <<: *short_budget
+  <<: *default_entry
 
 # Swimmer-v4: its reward comes from a slow gait, which a horizon of 100 steps does not see (zoo's SAC entry has
 # gamma 0.999).
 Swimmer-v4:
-  <<: *short_budget
+  <<: *default_entry
   gamma: 0.9995                     # seed 0 at 50k: 147.1, 0.99 44.4; held-out 30/40: 49.8, 28.7, 0.99 45.2, 44.4
 
 Walker2d-v4:
-  <<: *short_budget
+  <<: *default_entry
 
 Ant-v4:
-  <<: *short_budget
+  <<: *default_entry
 
 Humanoid-v4:
-  <<: *short_budget
+  <<: *default_entry
   n_timesteps: !!float 2e6          # zoo
