@@ -262,7 +262,8 @@ def screens(records: str, baseline: str, steps: list[int], last: int = 5) -> lis
                     next((peer for peer in long_runs.get((name, env_id), []) if peer.record["seed"] == seed), None)
                     for name in ("sap", "sac")
                 ]
-                setting = ", ".join(f"{key} {value}" for key, value in run.record.get("hyperparams", {}).items())
+                changed = run.record.get("hyperparams", {})
+                setting = ", ".join(f"{key} {value}" for key, value in changed.items()) or "(the entry)"
                 row = [f"`{folder.name}`", env_id, str(seed), setting, run.record["status"], f"{end:,}"]
                 row += [
                     cell(float(run.returns[run.timesteps == step][0]) if step in run.timesteps else None) for step in steps
@@ -277,7 +278,8 @@ def screens(records: str, baseline: str, steps: list[int], last: int = 5) -> lis
         "",
         f"Records: `{shown(RESULTS / records)}`, a study per screen; entry and SAC: `{shown(RESULTS / baseline)}`. "
         f"Evaluation every {runs[0].record['eval_freq']:,} steps over {runs[0].record['eval_episodes']} episodes "
-        "(deterministic). Setting: what the screen's `-params` change from `hyperparams/sap.yml`'s entry for the task. "
+        "(deterministic). Setting: what the screen's `-params` change from `hyperparams/sap.yml`'s entry for the task "
+        "(none: the entry itself, on a seed the long runs do not have). "
         f"Mean of last {last}: the screen's last {last} evaluations; entry and SAC: the long runs' SAP and SAC of the same "
         f"seed, their last {last} evaluations up to the same step (- where the run did not reach it).  ",
         f"{machines_line(machines)}.",

@@ -677,7 +677,8 @@ def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_ste
     # The lr screen at 30k: its evaluations at 10k and 30k, its last two (8.0), the entry's last two up to 30k (2.5);
     # SAC stopped at 20k, so it has none at 30k. The other seed has no long runs.
     assert rows[0][3:] == ["learning_rate 0.0003", "running", "30,000", "5.0", "9.0", "8.0", "2.5", "- |"]
-    assert rows[1][2] == "30" and rows[1][-2:] == ["-", "- |"]
+    # A screen that changes nothing is the entry itself, on its own seed.
+    assert rows[1][2:4] == ["30", "(the entry)"] and rows[1][-2:] == ["-", "- |"]
 
 
 def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q_on_the_same_episodes(tmp_path):
