@@ -279,7 +279,7 @@ def screens(records: str, baseline: str, steps: list[int], last: int = 5) -> lis
         f"Records: `{shown(RESULTS / records)}`, a study per screen; entry and SAC: `{shown(RESULTS / baseline)}`. "
         f"Evaluation every {runs[0].record['eval_freq']:,} steps over {runs[0].record['eval_episodes']} episodes "
         "(deterministic). Setting: what the screen's `-params` change from `hyperparams/sap.yml`'s entry for the task "
-        "(none: the entry itself, on a seed the long runs do not have). "
+        "(none: the entry itself). "
         f"Mean of last {last}: the screen's last {last} evaluations; entry and SAC: the long runs' SAP and SAC of the same "
         f"seed, their last {last} evaluations up to the same step (- where the run did not reach it).  ",
         f"{machines_line(machines)}.",
