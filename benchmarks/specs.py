@@ -81,6 +81,7 @@ TABLES = [
     measured("long-run-screens", "greedy-entry-410k", "greedy"),
     measured("long-run-screens", "greedy-entry-780k", "greedy"),
     measured("long-run-screens", "greedy-entry-990k", "greedy"),
+    measured("long-run-screens", "greedy-halfcheetah-s10-990k", "greedy"),
     # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),
