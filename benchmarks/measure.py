@@ -1,6 +1,6 @@
 """Re-measure the timings of ``benchmarks/results`` into measurement records; ``python -m benchmarks all`` renders them.
 
-Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,export,greedy} [options]``.
+Usage: ``python -m benchmarks.measure {fast-paths,speed,profile,acting,export,greedy,target-acting} [options]``.
 Measure on an otherwise idle machine: a second busy core changes a rate by up to 4x.
 
 - ``fast-paths``: what each fast path of ``sb3_sap.sap.fast`` buys: the defaults with it, and with its reference.
@@ -12,9 +12,11 @@ Measure on an otherwise idle machine: a second busy core changes a rate by up to
 - ``greedy``: not a timing: a trained run's return from its particles against the argmax of its Q over a grid of
   the action box (``--checkpoint``, a run's checkpoint folder; ``--step``, one of its checkpoints), into
   ``long-run-screens``.
+- ``target-acting``: not a timing either: a run's return at each of its kept checkpoints acting by the critic and by
+  the target critic, into ``long-run-screens``.
 
 Each writes its record as ``<study>/<section>.json`` (the study ``speed``, ``package`` for ``export``,
-``long-run-screens`` for ``greedy``).
+``long-run-screens`` for ``greedy`` and ``target-acting``).
 
 Every model is built as :mod:`benchmarks.run` builds its runs (rl-zoo3's ExperimentManager with each file's
 entry), lives in one process with one torch thread (``--threads`` sets another count), and is first run past
@@ -48,7 +50,7 @@ from sb3_sap.sap.fast import resolve_precision
 from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
 
 # The study each measure writes into, under benchmarks/results.
-STUDIES = {"export": "package", "greedy": "long-run-screens"}
+STUDIES = {"export": "package", "greedy": "long-run-screens", "target-acting": "long-run-screens"}
 ROOT = Path(__file__).resolve().parents[1]
 OFF_POLICY_SLICE = 50  # steps of one timed slice off-policy; on-policy, one rollout and its update
 
@@ -488,17 +490,16 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     for name, (act, refine_steps, weights) in variants.items():
         policy.refine_steps = refine_steps
         policy.critic.load_state_dict(weights)
-        returns, gains, on_bound = [], [], []
-        for episode in range(args.episodes):
-            obs, _ = env.reset(seed=args.seed + episode)
-            total, done = 0.0, False
-            while not done:
-                action, gain = act(obs.astype(np.float32))
-                gains.append(gain)
-                on_bound.append(float(np.abs(action).max() >= 1.0 - 1e-6))
-                obs, reward, terminated, truncated, _ = env.step(policy.unscale_action(action))
-                total, done = total + float(reward), terminated or truncated
-            returns.append(total)
+        gains: list[float] = []
+        on_bound: list[float] = []
+
+        def scaled(obs: np.ndarray, act: Callable = act, gains: list = gains, on_bound: list = on_bound) -> np.ndarray:
+            action, gain = act(obs.astype(np.float32))
+            gains.append(gain)
+            on_bound.append(float(np.abs(action).max() >= 1.0 - 1e-6))
+            return policy.unscale_action(action)
+
+        returns = play(env, scaled, args.episodes, args.seed)
         gain_cell = "-" if np.isnan(gains).all() else f"{np.mean(gains):.3f}"
         rows.append([name, f"{np.mean(returns):.1f} ± {np.std(returns):.1f}", gain_cell, f"{np.mean(on_bound):.2f}"])
     policy.refine_steps = trained
@@ -518,6 +519,100 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     write_measurement(args.out / f"{args.name}.json", provenance(setting), columns, rows, after)
 
 
+def play(env: Any, act: Callable[[np.ndarray], np.ndarray], episodes: int, seed: int) -> list[float]:
+    """
+    :param env: a Gymnasium environment
+    :param act: the action for an observation, in the environment's action space
+    :param episodes: how many episodes
+    :param seed: the first episode's reset seed; each next episode's is one more
+    :return: each episode's return
+    """
+    returns = []
+    for episode in range(episodes):
+        obs, _ = env.reset(seed=seed + episode)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(act(obs))
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    return returns
+
+
+def target_acting(args: argparse.Namespace, folder: Path) -> None:
+    """
+    Deterministic acting by the critic (the policy's ``deterministic_critic="critic"``) against acting by the target
+    critic (``"target"``, the critic's Polyak average), over every kept checkpoint of a run, on the same episodes: by
+    stretches of ``--stretch`` steps, the mean over the checkpoints of each one's mean return, its lowest checkpoint,
+    and at how many checkpoints the target critic scores higher.
+    """
+    import gymnasium as gym
+
+    from benchmarks.checkpoint import SPEC, kept_models
+
+    found = kept_models(args.checkpoint) if args.checkpoint else {}
+    if not found:
+        raise SystemExit(f"--checkpoint: no complete checkpoint of a run in {args.checkpoint}")
+    if args.stretch < 1:
+        raise SystemExit(f"--stretch must be at least 1 step, got {args.stretch}")
+    spec = json.loads((args.checkpoint / SPEC).read_text())["spec"]
+    env = gym.make(spec["env_id"])
+    scores: dict[int, tuple[float, float]] = {}
+    for step in sorted(found):
+        model = SAP.load(found[step], device="cpu")
+
+        def act(obs: np.ndarray, model: SAP = model) -> np.ndarray:
+            return model.predict(obs, deterministic=True)[0]
+
+        model.policy.deterministic_critic = "critic"
+        by_critic = play(env, act, args.episodes, args.seed)
+        model.policy.deterministic_critic = "target"
+        by_target = play(env, act, args.episodes, args.seed)
+        scores[step] = (float(np.mean(by_critic)), float(np.mean(by_target)))
+        print(f"{step}: critic {scores[step][0]:.1f}, target critic {scores[step][1]:.1f}", flush=True)
+
+    def row(label: str, steps: list[int]) -> list[str]:
+        critic, target = (np.array([scores[step][i] for step in steps]) for i in (0, 1))
+        cells = [f"{critic.mean():.1f}", f"{target.mean():.1f}", f"{target.mean() - critic.mean():+.1f}"]
+        return [
+            label,
+            str(len(steps)),
+            *cells,
+            f"{critic.min():.1f}",
+            f"{target.min():.1f}",
+            str(int((target > critic).sum())),
+        ]
+
+    steps = sorted(scores)
+    stretches: dict[int, list[int]] = {}
+    for step in steps:
+        stretches.setdefault((step - 1) // args.stretch, []).append(step)
+    rows = [row(f"{min(group):,}-{max(group):,}", group) for group in stretches.values()]
+    rows += [row(f"the last {min(5, len(steps))}", steps[-5:]), row("all", steps)]
+    setting = (
+        f"{spec['env_id']}, the run `{args.checkpoint.parent.name}/{args.checkpoint.name}` "
+        f"(-params {spec['hyperparams'] or 'none'}), its {len(steps)} checkpoints from {steps[0]:,} to {steps[-1]:,} "
+        f"steps; at each, {args.episodes} deterministic episodes, seeds {args.seed} to {args.seed + args.episodes - 1}, "
+        "the same for both ways of acting."
+    )
+    columns = [
+        "steps",
+        "checkpoints",
+        "critic",
+        "target critic",
+        "difference",
+        "lowest, critic",
+        "lowest, target critic",
+        "target critic higher",
+    ]
+    after = [
+        "",
+        "critic, target critic: the mean over the stretch's checkpoints of each one's mean return, acting by "
+        "`predict(deterministic=True)` with that critic (the particles' argmax, refined as trained). Lowest: the "
+        "stretch's lowest checkpoint. Target critic higher: at how many of the stretch's checkpoints it scores higher.",
+    ]
+    write_measurement(args.out / f"{args.name}.json", provenance(setting), columns, rows, after)
+
+
 MEASURES = {
     "fast-paths": fast_paths,
     "speed": speed,
@@ -525,6 +620,7 @@ MEASURES = {
     "acting": acting,
     "export": export,
     "greedy": greedy,
+    "target-acting": target_acting,
 }
 
 
@@ -540,16 +636,23 @@ def parser() -> argparse.ArgumentParser:
         nargs="+",
         help="speed: only the rows whose names start with one of these (SAC's is always timed)",
     )
-    parser.add_argument("--name", default="speed", help="speed, greedy: the record's section, <study>/<name>.json")
-    parser.add_argument("--checkpoint", type=Path, help="greedy: a run's checkpoint folder (benchmarks.run --checkpoint-dir)")
+    parser.add_argument(
+        "--name", default="speed", help="speed, greedy, target-acting: the record's section, <study>/<name>.json"
+    )
+    parser.add_argument(
+        "--checkpoint", type=Path, help="greedy, target-acting: a run's checkpoint folder (benchmarks.run --checkpoint-dir)"
+    )
     parser.add_argument(
         "--step",
         type=int,
         help="greedy: the checkpoint's step, a kept model's too (benchmarks.run --keep-models); default: the newest",
     )
     parser.add_argument("--grid", type=int, default=11, help="greedy: grid points per action dimension")
-    parser.add_argument("--episodes", type=int, default=10, help="greedy: evaluation episodes")
-    parser.add_argument("--seed", type=int, default=0, help="greedy: the first episode's seed")
+    parser.add_argument(
+        "--episodes", type=int, default=10, help="greedy, target-acting: evaluation episodes (at each checkpoint)"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="greedy, target-acting: the first episode's seed")
+    parser.add_argument("--stretch", type=int, default=100_000, help="target-acting: steps of each row of its table")
     parser.add_argument(
         "--out", type=Path, default=None, help="the folder of the measurement record (default: its study's folder)"
     )

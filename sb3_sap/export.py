@@ -33,7 +33,8 @@ class DeterministicParticleActor(nn.Module):
         super().__init__()
         if not isinstance(policy.observation_space, spaces.Box):
             raise ValueError(f"export needs a Box observation space, got observation_space={policy.observation_space}")
-        critic = copy.deepcopy(policy.critic).cpu().eval()
+        # The critic that deterministic acting goes by (``deterministic_critic``).
+        critic = copy.deepcopy(policy.acting_critic(deterministic=True)[0]).cpu().eval()
         if policy.refine_steps > 0 and not critic.relu_heads:
             # Refinement needs grad_a Q in the graph: autograd, which other activations use, does not export.
             raise ValueError(

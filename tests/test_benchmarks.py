@@ -681,13 +681,20 @@ def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_ste
     assert rows[1][2:4] == ["30", "(the entry)"] and rows[1][-2:] == ["-", "- |"]
 
 
-def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q_on_the_same_episodes(tmp_path):
+@pytest.fixture(scope="module")
+def kept_run(tmp_path_factory):
+    """:return: the checkpoint folder of a finished 300-step SAP run of Pendulum-v1 that kept its models"""
+    tmp_path = tmp_path_factory.mktemp("kept")
     args = run.parser().parse_args(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "300", "--eval-freq", "100"])
     (spec,) = run.build_grid(args)
-    # The run keeps the model of each checkpoint (at 100 and 200 steps), and nothing else of them once it is done.
     checkpointing = run.Checkpointing(100, tmp_path / "checkpoints", keep_models=True)
     run.run_grid([spec], tmp_path / "logs", workers=1, checkpointing=checkpointing, study=tmp_path / "study")
-    folder = tmp_path / "checkpoints" / run.run_name(spec)
+    return tmp_path / "checkpoints" / run.run_name(spec)
+
+
+def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q_on_the_same_episodes(tmp_path, kept_run):
+    # The run keeps the model of each checkpoint (at 100 and 200 steps), and nothing else of them once it is done.
+    folder = kept_run
     assert sorted(path.name for path in folder.iterdir()) == ["models", "spec.json"]
     assert sorted(path.name for path in (folder / "models").iterdir()) == ["step-000000100.zip", "step-000000200.zip"]
     common = ["--episodes", "1", "--out", str(tmp_path / "out"), "--name", "probe"]
@@ -711,6 +718,33 @@ def test_the_greedy_probe_plays_a_checkpoint_s_particles_and_the_argmax_of_its_q
         measure.main(["greedy", "--checkpoint", str(folder), "--step", "50", *common])
     measure.main(["greedy", "--checkpoint", str(folder), "--step", "100", "--grid", "3", *common])
     assert "at 100 steps" in json.loads((tmp_path / "out" / "probe.json").read_text())["before"][2]
+
+
+def test_target_acting_plays_each_kept_checkpoint_by_the_critic_and_by_the_target_critic(tmp_path, kept_run, capsys):
+    common = ["--checkpoint", str(kept_run), "--episodes", "2", "--out", str(tmp_path), "--name", "target"]
+    measure.main(["target-acting", *common, "--stretch", "100"])
+    record = json.loads((tmp_path / "target.json").read_text())
+    assert "its 2 checkpoints from 100 to 200 steps" in record["before"][2]
+    # One stretch per checkpoint, then the last ones and all of them, each row checked against the printed scores.
+    printed = [line.split(": ")[1] for line in capsys.readouterr().out.splitlines() if line.startswith(("100:", "200:"))]
+    scores = [[float(part.split()[-1]) for part in line.split(", ")] for line in printed]
+    assert [row[0] for row in record["rows"]] == ["100-100", "200-200", "the last 2", "all"]
+    # The printed scores and the cells are both rounded to 0.1.
+    for row, expected in zip(record["rows"], [[scores[0]], [scores[1]], scores, scores], strict=True):
+        critic, target = np.mean(expected, axis=0)
+        assert row[1] == str(len(expected))
+        assert [float(cell) for cell in row[2:5]] == pytest.approx([critic, target, target - critic], abs=0.11)
+        assert float(row[5]) == pytest.approx(min(pair[0] for pair in expected), abs=0.11)
+        assert row[7] == str(sum(pair[1] > pair[0] for pair in expected))
+    # The target critic after the run's updates is another function: the two ways of acting differ somewhere, and
+    # loading it into the critic leaves the model's own critic as it was.
+    assert any(pair[0] != pair[1] for pair in scores)
+    measure.main(["target-acting", *common, "--stretch", "1000"])
+    assert json.loads((tmp_path / "target.json").read_text())["rows"][0][0] == "100-200"
+    with pytest.raises(SystemExit, match="--stretch"):
+        measure.main(["target-acting", *common, "--stretch", "0"])
+    with pytest.raises(SystemExit, match="--checkpoint"):
+        measure.main(["target-acting", "--checkpoint", str(tmp_path / "none"), "--out", str(tmp_path)])
 
 
 def test_keep_models_needs_checkpoints(capsys):

@@ -309,3 +309,45 @@ def test_acting_switches_between_inference_mode_and_autograd():
     actions = relu.policy._predict(observations, deterministic=True)
     assert not actions.is_inference()
     relu.critic.q_actions(observations, actions).sum().backward()
+
+
+def test_deterministic_acting_by_the_target_critic(tmp_path):
+    model = small_model(policy_kwargs=dict(refine_steps=5, refine_step_size=0.2, deterministic_critic="target"))
+    model.learn(200)
+    policy, target = model.policy, model.policy.critic_target
+    model.observation_space.seed(0)
+    observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
+    # The reference: the paper's rule (argmax of the mean Q over the means, then the climb) on the target critic.
+    with th.no_grad():
+        features = target.extract_features(observations, target.features_extractor)
+        q_means = target.q_particles(features, policy.particles.means).mean(dim=0)
+    target_q = autograd_q_and_gradient(lambda a: target.q_actions(features, a).mean(dim=0))
+    expected = refine_actions(target_q, policy.particles.means[q_means.argmax(dim=1)], 5, 0.2)
+    with th.no_grad():
+        th.testing.assert_close(policy._predict(observations, deterministic=True), expected)
+        # One state at a time takes the numpy path, on views of the target critic's weights.
+        for k, observation in enumerate(observations):
+            one_q = autograd_q_and_gradient(lambda a, k=k: target.q_actions(features[k : k + 1], a).mean(dim=0))
+            # Where rounding parts the two climbs, same_climb checks that they reach the same Q.
+            same_climb(policy._predict(observation[None], deterministic=True), expected[k : k + 1], one_q)
+        # After 200 steps the two critics rank or climb differently somewhere.
+        policy.deterministic_critic = "critic"
+        assert not th.allclose(policy._predict(observations, deterministic=True), expected)
+        # Training acts by the critic whichever the setting: the same draws give the same actions.
+        stochastic = []
+        for setting in ("critic", "target"):
+            policy.deterministic_critic = setting
+            th.manual_seed(1)
+            stochastic.append(policy._predict(observations, deterministic=False))
+        th.testing.assert_close(*stochastic)
+    # The setting saves with the model, and the export acts as predict does.
+    from sb3_sap.export import DeterministicParticleActor
+
+    model.save(tmp_path / "sap.zip")
+    loaded = SAP.load(tmp_path / "sap.zip")
+    assert loaded.policy.deterministic_critic == "target"
+    with th.no_grad():
+        exported = DeterministicParticleActor(loaded.policy)(observations).numpy()
+    np.testing.assert_allclose(exported, loaded.predict(observations.numpy(), deterministic=True)[0], atol=1e-6)
+    with pytest.raises(ValueError, match=r"policy_kwargs\['deterministic_critic'\]"):
+        small_model(policy_kwargs=dict(deterministic_critic="online"))

@@ -73,6 +73,7 @@ POLICY_SETTING_RULES: dict[str, Rule] = {
     "refine_steps": _integer(0),
     "refine_step_size": POSITIVE,
     "particle_init_range": ((lambda value: _is_number(value) and 0 < value <= 1), "a float in (0, 1]"),
+    "deterministic_critic": _one_of(("critic", "target")),
 }
 
 

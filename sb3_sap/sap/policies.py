@@ -220,6 +220,9 @@ class ActionParticlePolicy(BasePolicy):
     :param refine_step_size: length of the first refinement step, in the scaled action space
     :param particle_init_range: beyond the paper: the means start, and are re-drawn, uniform in ``[-r, r]^D`` of the
         scaled action space (the paper's is 1, the whole box); SAP's ``d_min="auto"`` scales with it
+    :param deterministic_critic: the critic by which deterministic acting (``predict(..., deterministic=True)``, what
+        evaluation uses) picks and refines a particle: ``"critic"``, as the paper tests, or beyond the paper ``"target"``,
+        its Polyak average (``tau``), which moves less from one update to the next. Training acts by the critic either way
     """
 
     critic: ParticleCritic
@@ -248,6 +251,7 @@ class ActionParticlePolicy(BasePolicy):
         refine_steps: int = 5,
         refine_step_size: float = 0.1,
         particle_init_range: float = 0.5,
+        deterministic_critic: str = "critic",
     ) -> None:
         super().__init__(
             observation_space,
@@ -269,6 +273,7 @@ class ActionParticlePolicy(BasePolicy):
         self.refine_steps = refine_steps
         self.refine_step_size = refine_step_size
         self.particle_init_range = particle_init_range
+        self.deterministic_critic = deterministic_critic
         if optimizer_kwargs is None and optimizer_class in (th.optim.Adam, th.optim.AdamW):
             # PyTorch's single-kernel Adam: the same update, in a fraction of the per-step overhead.
             self.optimizer_kwargs = {"fused": True}
@@ -289,8 +294,9 @@ class ActionParticlePolicy(BasePolicy):
         # its log, which is learned: the log travels too, as exp and log do not undo each other to the bit.
         self.register_buffer("ent_coef_tensor", th.tensor(float(self.ent_coef)))
         self.register_buffer("log_ent_coef_tensor", th.tensor(math.log(float(self.ent_coef))))
-        # One state acts on a CPU on numpy views of the critic's weights.
+        # One state acts on a CPU on numpy views of the weights of the critic it acts by.
         self.critic_arrays = CriticArrays(self.critic)
+        self.critic_target_arrays = CriticArrays(self.critic_target)
 
     def make_critic(self) -> ParticleCritic:
         features_extractor = self.make_features_extractor()
@@ -356,10 +362,10 @@ class ActionParticlePolicy(BasePolicy):
 
     def _predict(self, observation: PyTorchObs, deterministic: bool = False) -> th.Tensor:
         """
-        Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test. Stochastic: an index from
-        ``softmax_i(Q(s, a_i) / alpha)`` over a draw of the particles per state, as the authors act in training. With
-        ``refine_steps``, the chosen particle's mean is then refined for the state, and a stochastic action keeps its
-        particle's noise around the refined mean.
+        Deterministic: ``argmax_i Q(s, mu_i)``, as the authors test, with the critic that ``deterministic_critic``
+        names. Stochastic: an index from ``softmax_i(Q(s, a_i) / alpha)`` over a draw of the particles per state, as
+        the authors act in training. With ``refine_steps``, the chosen particle's mean is then refined for the state
+        (by the same critic), and a stochastic action keeps its particle's noise around the refined mean.
         """
         # Inference mode also skips autograd's bookkeeping, which costs more than the small products of acting.
         if self.refine_steps == 0 or self.critic.relu_heads:
@@ -374,22 +380,29 @@ class ActionParticlePolicy(BasePolicy):
                 return self._act({key: value.clone() for key, value in observation.items()}, deterministic)
             return self._act(observation.clone(), deterministic)
 
+    def acting_critic(self, deterministic: bool) -> tuple[ParticleCritic, CriticArrays]:
+        """:return: the critic that acting picks and refines a particle by, and the numpy views of its weights"""
+        if deterministic and self.deterministic_critic == "target":
+            return self.critic_target, self.critic_target_arrays
+        return self.critic, self.critic_arrays
+
     def _act(self, observation: PyTorchObs, deterministic: bool) -> th.Tensor:
-        features = self.critic.extract_features(observation, self.critic.features_extractor)
-        if self.refine_steps > 0 and self.n_particles <= MAX_NUMPY_PARTICLES and self.critic_arrays.applies(features):
-            return self._act_in_numpy(NumpyMeanQ(self.critic_arrays, features), deterministic)
+        critic, arrays = self.acting_critic(deterministic)
+        features = critic.extract_features(observation, critic.features_extractor)
+        if self.refine_steps > 0 and self.n_particles <= MAX_NUMPY_PARTICLES and arrays.applies(features):
+            return self._act_in_numpy(NumpyMeanQ(arrays, features), deterministic)
         if deterministic:
-            index = self.critic.q_particles(features, self.particles.means).mean(dim=0).argmax(dim=1)
+            index = critic.q_particles(features, self.particles.means).mean(dim=0).argmax(dim=1)
             actions = self.particles.means[index]
         else:
             particle_sets, _ = self.particles.sample(n_sets=features.shape[0])
-            probs = th.softmax(self.critic.q_particles(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
+            probs = th.softmax(critic.q_particles(features, particle_sets).mean(dim=0) / self.ent_coef_tensor, dim=-1)
             index = th.multinomial(probs, 1).squeeze(-1)
             actions = particle_sets[th.arange(features.shape[0], device=index.device), index]
         if self.refine_steps == 0:
             return actions
         means = self.particles.means[index]
-        refined = refine_actions(self.critic.mean_q_and_gradient(features), means, self.refine_steps, self.refine_step_size)
+        refined = refine_actions(critic.mean_q_and_gradient(features), means, self.refine_steps, self.refine_step_size)
         return (refined + actions - means).clamp(-1.0, 1.0)
 
     def _act_in_numpy(self, mean_q: NumpyMeanQ, deterministic: bool) -> th.Tensor:
@@ -420,7 +433,15 @@ class ActionParticlePolicy(BasePolicy):
 MlpPolicy = ActionParticlePolicy
 
 # The policy's own settings of the method, given in SAP's policy_kwargs, with their defaults from the signature above.
-POLICY_SETTINGS = ("n_particles", "sigma_max", "n_critics", "refine_steps", "refine_step_size", "particle_init_range")
+POLICY_SETTINGS = (
+    "n_particles",
+    "sigma_max",
+    "n_critics",
+    "refine_steps",
+    "refine_step_size",
+    "particle_init_range",
+    "deterministic_critic",
+)
 POLICY_SETTING_DEFAULTS: dict[str, Any] = {
     name: inspect.signature(ActionParticlePolicy.__init__).parameters[name].default for name in POLICY_SETTINGS
 }

@@ -95,7 +95,8 @@ class SAP(OffPolicyAlgorithm):
     are tuned for short budgets; each parameter names the authors' value (their code:
     rllab-snu/soft_action_particle_method), and ``SAP("MlpPolicy", env, **PAPER_HYPERPARAMS)`` takes them all. The
     policy's settings of the method (``n_particles``, ``sigma_max``, ``n_critics``, ``refine_steps``,
-    ``refine_step_size``, ``particle_init_range``) go in ``policy_kwargs`` (:class:`~sb3_sap.ActionParticlePolicy`).
+    ``refine_step_size``, ``particle_init_range``, ``deterministic_critic``) go in ``policy_kwargs``
+    (:class:`~sb3_sap.ActionParticlePolicy`).
 
     :param policy: the policy model to use (MlpPolicy, CnnPolicy, MultiInputPolicy, ...)
     :param env: the environment to learn from (if registered in Gym, can be str)
