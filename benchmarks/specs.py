@@ -64,6 +64,10 @@ TABLES = [
     # The defaults on the seven tasks of the suite, on its seeds and on the held-out seeds 30 and 40.
     suite("suite"),
     suite("held-out"),
+    # The suite's SAP runs again, acting deterministically by the target critic (training is the same).
+    Table(
+        "suite/README.md", "target-critic", "suite", {"records": "suite/target-critic", "budgets": SUITE, "baseline": "suite"}
+    ),
     suite("fixed-particles", FIXED_TASKS),
     suite("humanoid", {"Humanoid-v4": 50_000}),
     # learn(1e6): the defaults against SAC at the paper's budget, finished or as far as the runs went.
@@ -82,6 +86,10 @@ TABLES = [
     measured("long-run-screens", "greedy-entry-780k", "greedy"),
     measured("long-run-screens", "greedy-entry-990k", "greedy"),
     measured("long-run-screens", "greedy-halfcheetah-s10-990k", "greedy"),
+    # Whether acting by the target critic plays better: every kept checkpoint of a run, by each critic.
+    measured("long-run-screens", "target-acting-swimmer-s0", "target-acting"),
+    measured("long-run-screens", "target-acting-halfcheetah-s10", "target-acting"),
+    measured("long-run-screens", "target-acting-sigma-0.2-s30", "target-acting"),
     # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),

@@ -63,7 +63,7 @@ def paired_runs(groups: dict[tuple[str, str], list[Run]], env_id: str, budget: i
     return [run for run in sap if run.record["seed"] in seeds], [run for run in sac if run.record["seed"] in seeds], lacking
 
 
-def suite(records: str, budgets: dict[str, int], reps: int = 10_000) -> list[str]:
+def suite(records: str, budgets: dict[str, int], reps: int = 10_000, baseline: str | None = None) -> list[str]:
     """
     A study's SAP runs on a suite of tasks, each normalised by the study's SAC mean on the same seeds and budget and
     its random policy's mean: ``(SAP - random) / (SAC - random)``, with the bar of :data:`RATIO` on each task, rliable's
@@ -73,8 +73,13 @@ def suite(records: str, budgets: dict[str, int], reps: int = 10_000) -> list[str
     :param records: the study, relative to ``benchmarks/results``
     :param budgets: the tasks and each one's training steps
     :param reps: bootstrap samples of the IQM's interval
+    :param baseline: another study whose SAC and random-policy runs normalise this one's SAP runs (None: this study's)
     """
     groups = load_runs(records)
+    if baseline is not None:
+        others = load_runs(baseline)
+        groups = {key: runs for key, runs in groups.items() if key[0] == "sap"}
+        groups |= {key: runs for key, runs in others.items() if key[0] != "sap"}
     lines = [
         f"| task | steps | SAP per seed | SAC mean | random | normalised SAP | at least {RATIO} | SAP params | SAC params |",
         "|---|---|---|---|---|---|---|---|---|",

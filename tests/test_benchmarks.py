@@ -449,6 +449,14 @@ def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path
     runs = {name: record for name, record in study.read_runs(study_of(folder)).items() if record["algo"] != "sap"}
     study.write_tables(tmp_path / "no-sap", runs, study.read_evaluations(study_of(folder)))
     assert tables.suite(str(tmp_path / "no-sap"), {ENV: 200})[-1] == f"Missing: {ENV} (SAP)."
+    # A study of SAP runs alone is normalised by another study's SAC and random runs, and its own SAC runs are not used.
+    evaluations = study.read_evaluations(study_of(folder))
+    sap_runs = {name: record for name, record in study.read_runs(study_of(folder)).items() if record["algo"] == "sap"}
+    study.write_tables(tmp_path / "sap-only", sap_runs, evaluations)
+    assert tables.suite(str(tmp_path / "sap-only"), {ENV: 200})[-1] == f"Missing: {ENV} (SAC, random)."
+    lines = tables.suite(str(tmp_path / "sap-only"), {ENV: 200}, reps=100, baseline=str(tmp_path / "no-sap"))
+    (row,) = [line for line in lines if line.startswith(f"| {ENV} |")]
+    assert f"| {sac:.1f} | {random:.1f} | {(sap - random) / (sac - random):.2f} |" in row
 
 
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
