@@ -90,6 +90,7 @@ TABLES = [
     measured("long-run-screens", "target-acting-swimmer-s0", "target-acting"),
     measured("long-run-screens", "target-acting-halfcheetah-s10", "target-acting"),
     measured("long-run-screens", "target-acting-sigma-0.2-s30", "target-acting"),
+    measured("long-run-screens", "target-acting-entry-s30", "target-acting"),
     # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),
