@@ -75,9 +75,9 @@ def suite(records: str, budgets: dict[str, int], reps: int = 10_000, baseline: s
     :param reps: bootstrap samples of the IQM's interval
     :param baseline: another study whose SAC and random-policy runs normalise this one's SAP runs (None: this study's)
     """
-    groups = load_runs(records)
+    groups = load_runs(RESULTS / records)
     if baseline is not None:
-        others = load_runs(baseline)
+        others = load_runs(RESULTS / baseline)
         groups = {key: runs for key, runs in groups.items() if key[0] == "sap"}
         groups |= {key: runs for key, runs in others.items() if key[0] != "sap"}
     lines = [

@@ -459,6 +459,14 @@ def test_suite_table_normalises_by_sac_and_the_random_policy(tiny_grid, tmp_path
     assert f"| {sac:.1f} | {random:.1f} | {(sap - random) / (sac - random):.2f} |" in row
 
 
+def test_each_suite_table_of_the_specs_finds_its_runs():
+    # A study and its baseline are named relative to benchmarks/results, nested ones ("suite/target-critic") too.
+    for table in specs.TABLES:
+        if table.kind == "suite":
+            lines = tables.suite(**{**table.options, "reps": 100})
+            assert any(line.startswith("| ") and not line.startswith("| task") for line in lines), table.section
+
+
 def test_a_run_shorter_than_its_evaluation_interval_ends_with_an_evaluation():
     from benchmarks.training import execute
 
