@@ -75,7 +75,7 @@ def register() -> None:
     manager_cls = exp_manager.ExperimentManager
     if getattr(manager_cls.__init__, "_sb3_sap", False):
         return
-    original_init = manager_cls.__init__
+    original_init, original_schedules = manager_cls.__init__, manager_cls._preprocess_schedules
     signature = inspect.signature(original_init)
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -85,6 +85,17 @@ def register() -> None:
         if given.get("algo") == "sap" and given.get("config") is None:
             self.config = str(HYPERPARAMS_PATH)
 
-    # The class is patched in place: mypy rightly flags both lines.
+    def _preprocess_schedules(hyperparams: dict[str, Any]) -> dict[str, Any]:
+        # SAP's second learning rate takes rl-zoo3's schedules too (``particle_learning_rate: lin_1.9e-3``), read as
+        # rl-zoo3 reads ``learning_rate``.
+        particle_learning_rate = hyperparams.pop("particle_learning_rate", None)
+        hyperparams = original_schedules(hyperparams)
+        if particle_learning_rate is not None:
+            schedule = original_schedules({"learning_rate": particle_learning_rate})["learning_rate"]
+            hyperparams["particle_learning_rate"] = schedule
+        return hyperparams
+
+    # The class is patched in place: mypy rightly flags these lines.
     __init__._sb3_sap = True  # type: ignore[attr-defined]
     manager_cls.__init__ = __init__  # type: ignore[method-assign]
+    manager_cls._preprocess_schedules = staticmethod(_preprocess_schedules)  # type: ignore[method-assign]

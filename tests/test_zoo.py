@@ -66,12 +66,17 @@ def test_train_with_the_paper_file(tmp_path):
 def test_rl_zoo3_cli_and_conf_file(tmp_path):
     conf = tmp_path / "mine.yml"
     entry = {"policy": "MlpPolicy", "n_timesteps": 200, "policy_kwargs": "dict(n_particles=4)"}
+    # rl-zoo3's linear schedules, for both of SAP's learning rates.
+    entry |= {"learning_rate": "lin_1e-3", "particle_learning_rate": "lin_2e-3"}
     conf.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
     # The console script of the environment that runs the tests, whether or not it is activated.
     rl_zoo3_script = str(Path(sys.executable).parent / "rl_zoo3")
     run([rl_zoo3_script, "train", "--algo", "sap", *TINY, "-f", "logs", "--conf-file", str(conf)], cwd=tmp_path)
     model = SAP.load(tmp_path / "logs" / "sap" / "Pendulum-v1_1" / "Pendulum-v1.zip")
     assert model.policy.n_particles == 4
+    assert model.lr_schedule(0.5) == pytest.approx(0.5e-3) and model.particle_lr_schedule(0.5) == pytest.approx(1e-3)
+    # The last update comes after the budget's last step: both rates have decayed to 0.
+    assert model.critic.optimizer.param_groups[0]["lr"] == 0 and model.particles.optimizer.param_groups[0]["lr"] == 0
 
 
 @pytest.mark.slow
