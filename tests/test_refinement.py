@@ -67,9 +67,11 @@ def test_refinement_against_a_plain_loop():
     np.testing.assert_allclose(refined[0], [0.3, -0.5, 0.8], atol=1e-3)
 
 
-def acting_q(policy, features):
-    """:return: the acting Q and its gradient, by autograd: the reference of the policy's hand-made gradient"""
-    return autograd_q_and_gradient(lambda a: policy.critic.q_actions(features, a).mean(dim=0))
+def acting_q(policy, features, critic=None):
+    """:return: the acting Q of ``critic`` (the policy's critic by default) and its gradient, by autograd: the
+    reference of the policy's hand-made gradient"""
+    critic = policy.critic if critic is None else critic
+    return autograd_q_and_gradient(lambda a: critic.q_actions(features, a).mean(dim=0))
 
 
 @pytest.mark.parametrize(
@@ -321,14 +323,13 @@ def test_deterministic_acting_by_the_target_critic(tmp_path):
     with th.no_grad():
         features = target.extract_features(observations, target.features_extractor)
         q_means = target.q_particles(features, policy.particles.means).mean(dim=0)
-    target_q = autograd_q_and_gradient(lambda a: target.q_actions(features, a).mean(dim=0))
-    expected = refine_actions(target_q, policy.particles.means[q_means.argmax(dim=1)], 5, 0.2)
+    expected = refine_actions(acting_q(policy, features, target), policy.particles.means[q_means.argmax(dim=1)], 5, 0.2)
     with th.no_grad():
         th.testing.assert_close(policy._predict(observations, deterministic=True), expected)
         # One state at a time takes the numpy path, on views of the target critic's weights.
         for k, observation in enumerate(observations):
-            one_q = autograd_q_and_gradient(lambda a, k=k: target.q_actions(features[k : k + 1], a).mean(dim=0))
             # Where rounding parts the two climbs, same_climb checks that they reach the same Q.
+            one_q = acting_q(policy, features[k : k + 1], target)
             same_climb(policy._predict(observation[None], deterministic=True), expected[k : k + 1], one_q)
         # After 200 steps the two critics rank or climb differently somewhere.
         policy.deterministic_critic = "critic"
