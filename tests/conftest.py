@@ -35,3 +35,9 @@ def sap_kwargs(*parts: dict) -> dict:
     if policy_kwargs:
         merged["policy_kwargs"] = policy_kwargs
     return merged
+
+
+def adam_first_step(gradient, lr: float, eps: float = 1e-8):
+    """The change that Adam's first step (from zero moments) makes to a parameter of gradient ``gradient`` (a float or
+    a tensor): the bias corrections leave ``-lr * g / (|g| + eps)``."""
+    return -lr * gradient / (abs(gradient) + eps)

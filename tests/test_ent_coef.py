@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
+from conftest import adam_first_step
 
 from sb3_sap import SAP
 from sb3_sap.sap.sap import ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
@@ -47,6 +48,17 @@ def test_alpha_settles_where_the_acting_entropy_meets_its_target():
     assert acting_entropy(model) == pytest.approx(1.0, abs=0.35)
 
 
+def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> float:
+    """The mean over states of ``-sum_i p_i log p_i``, ``p = softmax_i(q_i / alpha)``, one state at a time."""
+    entropies = []
+    for row in q_values.double().tolist():
+        top = max(row)
+        weights = [math.exp((q - top) / alpha) for q in row]
+        probs = [w / sum(weights) for w in weights]
+        entropies.append(-sum(p * math.log(p) for p in probs if p > 0))
+    return sum(entropies) / len(entropies)
+
+
 def test_policy_entropy_is_the_acting_policys():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, target_precision="float32", **SMALL)
     model.learn(200)
@@ -57,9 +69,8 @@ def test_policy_entropy_is_the_acting_policys():
     with th.no_grad():
         features = model.critic.extract_features(data.observations, model.critic.features_extractor)
         actions, _ = model.particles.sample()
-        probs = th.softmax(model.critic.q_particles(features, actions).mean(dim=0) / model.policy.ent_coef_tensor, dim=-1)
-    expected = -(probs * probs.log()).sum(-1).mean().item()
-    assert got == pytest.approx(expected, rel=1e-5)
+        q_values = model.critic.q_particles(features, actions).mean(dim=0)
+    assert got == pytest.approx(softmax_entropy_by_hand(q_values, model.policy.ent_coef_tensor.item()), rel=1e-5)
 
 
 def test_a_fixed_float_stays_fixed():
@@ -122,22 +133,6 @@ def test_the_entropy_slice_spans_the_batch():
     assert th.equal(spread_states(small, ENTROPY_STATES), small)
 
 
-def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> float:
-    """The mean over states of ``-sum_i p_i log p_i``, ``p = softmax_i(q_i / alpha)``, one state at a time."""
-    entropies = []
-    for row in q_values.double().tolist():
-        top = max(row)
-        weights = [math.exp((q - top) / alpha) for q in row]
-        probs = [w / sum(weights) for w in weights]
-        entropies.append(-sum(p * math.log(p) for p in probs if p > 0))
-    return sum(entropies) / len(entropies)
-
-
-def adam_first_step(log_alpha: float, gradient: float, lr: float, eps: float = 1e-8) -> float:
-    """Adam's first step from zero moments: the bias corrections leave ``lr * g / (|g| + eps)``."""
-    return log_alpha - lr * gradient / (abs(gradient) + eps)
-
-
 def test_alpha_steps_on_the_acting_entropy(monkeypatch):
     """One gradient step: alpha's gradient is H - target_entropy, H the acting policy's on the batch's states."""
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.5", seed=0, **SMALL)
@@ -158,5 +153,5 @@ def test_alpha_steps_on_the_acting_entropy(monkeypatch):
     gradient = entropy - model.target_entropy_value
     assert model.log_ent_coef.grad.item() == pytest.approx(gradient, rel=1e-5, abs=1e-6)
     lr = model.ent_coef_optimizer.param_groups[0]["lr"]
-    assert model.log_ent_coef.item() == pytest.approx(adam_first_step(log_alpha, gradient, lr), abs=1e-6)
+    assert model.log_ent_coef.item() == pytest.approx(log_alpha + adam_first_step(gradient, lr), abs=1e-6)
     assert model.logger.name_to_value["train/ent_coef_loss"] == pytest.approx(log_alpha * gradient, rel=1e-5, abs=1e-6)

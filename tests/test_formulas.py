@@ -1,18 +1,21 @@
 """Each formula of sap-reference.md against a slow, obvious reference written here."""
 
+import copy
 import itertools
 import math
 
 import numpy as np
 import pytest
 import torch as th
-from conftest import sap_kwargs
+from conftest import adam_first_step, sap_kwargs
 from stable_baselines3.common.envs import IdentityEnvBox
 from torch import nn
 
 from sb3_sap import SAP
 from sb3_sap.sap.particles import (
     AUTO_D_MIN_NEIGHBOURS,
+    DPP_BANDWIDTH,
+    DPP_CANDIDATES_PER_PARTICLE,
     DPP_JITTER,
     ActionParticles,
     auto_d_min,
@@ -118,6 +121,82 @@ def test_soft_target_draws_the_target_particles():
             v = 0.2 * math.log(sum(math.exp(x / 0.2) for x in q))
             expected.append(data.rewards[b].item() + 0.9 * (1 - data.dones[b].item()) * v)
     np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
+
+
+def first_steps_model(**kwargs) -> SAP:
+    """A model whose learn() only fills the buffer (the warm-up outlasts it), so that its optimizers have taken no
+    step: a gradient step of it is Adam's first."""
+    model = make_model(learning_starts=1000, **kwargs)
+    model.learn(40)
+    return model
+
+
+def test_critic_step_descends_the_squared_error_to_the_soft_target():
+    # alpha fixed, no particle step: the critic's loss is all that the gradient step changes.
+    model = first_steps_model(ent_coef=0.3, particle_update_interval=1000, policy_kwargs=dict(n_critics=2))
+    batch = model.replay_buffer.sample(5)
+    model.replay_buffer.sample = lambda *args, **kwargs: batch
+    targets = []
+    soft_target = model.soft_target
+    model.soft_target = lambda *args, **kwargs: targets.append(soft_target(*args, **kwargs)) or targets[-1]
+    before = copy.deepcopy(model.critic)
+    model.train(gradient_steps=1, batch_size=5)
+    y = targets[0][0].squeeze(-1)
+    # The reference: each Q as a plain MLP on [s; a], its loss the mean squared error, summed over the critics.
+    features = before.extract_features(batch.observations, before.features_extractor)
+    loss, joints = th.zeros(()), {}
+    for k in range(2):
+        state_layer, action_layer, head = before.state_layers[k], before.action_layers[k], before.heads[k]
+        joint = nn.Linear(state_layer.in_features + action_layer.in_features, state_layer.out_features)
+        with th.no_grad():
+            joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
+            joint.bias.copy_(state_layer.bias)
+        q = head(joint(th.cat([features, batch.actions], dim=-1))).squeeze(-1)
+        loss = loss + sum((q[b] - y[b]) ** 2 for b in range(5)) / 5
+        joints[k] = joint
+    assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(loss.item(), rel=1e-5)
+    loss.backward()
+    # Each weight moves against its gradient, by Adam's first step.
+    optimizer = model.critic.optimizer
+    for k in range(2):
+        joint, state_layer, action_layer = joints[k], model.critic.state_layers[k], model.critic.action_layers[k]
+        split = state_layer.in_features
+        pairs = [
+            (joint.weight.grad[:, :split], before.state_layers[k].weight, state_layer.weight),
+            (joint.weight.grad[:, split:], before.action_layers[k].weight, action_layer.weight),
+            (joint.bias.grad, before.state_layers[k].bias, state_layer.bias),
+        ]
+        pairs += [
+            (old.grad, old, new)
+            for old, new in zip(before.heads[k].parameters(), model.critic.heads[k].parameters(), strict=True)
+        ]
+        for gradient, old, new in pairs:
+            # Where the sign of a gradient is not down to rounding (units whose ReLU is off get none).
+            clear = gradient.abs() > 1e-5
+            assert clear.any()
+            step = (new - old).detach()
+            th.testing.assert_close(
+                step[clear],
+                adam_first_step(gradient, optimizer.param_groups[0]["lr"], optimizer.param_groups[0]["eps"])[clear],
+                rtol=1e-3,
+                atol=1e-8,
+            )
+
+
+@pytest.mark.parametrize("interval", [1, 2])
+def test_target_critic_is_polyak_averaged_every_target_update_interval(interval):
+    tau = 0.25  # far from 0 and 1, so that neither "no update" nor "copy" passes
+    model = make_model(tau=tau, target_update_interval=interval, particle_update_interval=1000, ent_coef=0.3)
+    model.learn(40)
+    for step in range(1, 5):
+        old_target = [w.detach().clone() for w in model.critic_target.parameters()]
+        model.train(gradient_steps=1, batch_size=5)
+        critic, target = list(model.critic.parameters()), list(model.critic_target.parameters())
+        for old, online, new in zip(old_target, critic, target, strict=True):
+            # target <- (1 - tau) target + tau critic, with the critic *after* its step; between updates, unchanged.
+            expected = (1 - tau) * old + tau * online.detach() if (model._n_updates % interval == 0) else old
+            th.testing.assert_close(new.detach(), expected, rtol=1e-6, atol=1e-7)
+        assert any(not th.equal(old, new) for old, new in zip(old_target, target, strict=True)) == (step % interval == 0)
 
 
 def acting_q(model: SAP, obs: th.Tensor, action: th.Tensor) -> float:
@@ -269,6 +348,32 @@ def test_target_particles_are_polyak_averaged_after_each_particle_step():
                 assert new[i, d].item() == pytest.approx(expected, rel=1e-6, abs=1e-7)
 
 
+@pytest.mark.parametrize("particle_update", ["weighted", "naive"])
+def test_particle_step_ascends_the_objective(particle_update):
+    # A small step inside the box, with no resampling: what moves the particles is Adam's first step alone.
+    model = first_steps_model(particle_update=particle_update, particle_learning_rate=1e-4, resampling="none", ent_coef=0.3)
+    p = model.particles
+    with th.no_grad():
+        p.stds.clamp_(min=0.01)  # off the std's lower clip, which would cut a step down
+    observations = model.replay_buffer.sample(5).observations
+    noise = th.randn(model.policy.n_particles, 1)
+    objective = model.particle_objective
+    model.particle_objective = lambda obs, noise_=None: objective(obs, noise=noise)
+    means, stds = p.means.detach().clone(), p.stds.detach().clone()
+    before, _ = objective(observations, noise=noise)
+    gradients = th.autograd.grad(before, [p.means, p.stds])
+    model._update_particles(observations)
+    for gradient, old, new in zip(gradients, (means, stds), (p.means, p.stds), strict=True):
+        # Along the gradient: ascent, by Adam's first step.
+        th.testing.assert_close(
+            new.detach() - old,
+            -adam_first_step(gradient, p.optimizer.param_groups[0]["lr"], p.optimizer.param_groups[0]["eps"]),
+            rtol=1e-3,
+            atol=1e-9,
+        )
+    assert objective(observations, noise=noise)[0] > before
+
+
 @pytest.mark.parametrize("interval", [1, 3])
 def test_particles_change_only_at_multiples_of_the_particle_update_interval(interval: int):
     # The warm-up outlasts the run, so learn() only fills the buffer: the gradient steps below are the first.
@@ -363,11 +468,12 @@ def test_crowded_mask_drops_one_of_each_pair():
     assert crowded_mask(means, 0.1).tolist() == dropped
 
 
-def test_dpp_select_matches_brute_force_determinants():
+@pytest.mark.parametrize("bandwidth", [0.5, DPP_BANDWIDTH])
+def test_dpp_select_matches_brute_force_determinants(bandwidth):
     rng = np.random.default_rng(4)
-    kept = rng.uniform(-1, 1, size=(6, 2))
-    candidates = rng.uniform(-1, 1, size=(40, 2))
-    bandwidth = 0.5  # wide enough that the choice is not a tie
+    # Points within a few bandwidths of each other, so that the kernel does not vanish and the choice is not a tie.
+    kept = rng.uniform(-2 * bandwidth, 2 * bandwidth, size=(6, 2))
+    candidates = rng.uniform(-2 * bandwidth, 2 * bandwidth, size=(40, 2))
 
     def log_det(points):
         sq = ((points[:, None, :] - points[None, :, :]) ** 2).sum(-1)
@@ -393,6 +499,32 @@ def test_resample_dpp_spreads_the_crowded_particles():
     assert n == 2
     assert p.means[[2, 3, 4]].squeeze(-1).tolist() == pytest.approx([0.12, -0.6, 0.7])
     assert (p.means.abs() <= 1).all()
+
+
+def test_resample_dpp_puts_the_picked_candidates_in_place_of_the_dropped():
+    particles = ActionParticles(6, 2, sigma_max=0.2, init_range=0.5)
+    start = th.tensor([[0.1, 0.1], [0.12, 0.1], [-0.3, 0.2], [-0.31, 0.21], [0.4, -0.4], [0.0, -0.2]])
+    with th.no_grad():
+        particles.means.copy_(start)
+        particles.target_means.fill_(0.0)
+        particles.target_stds.fill_(0.05)
+    stds = particles.stds.detach().clone()
+    th.manual_seed(5)
+    particles.resample_("dpp", d_min=0.05)
+    # The reference, with the same draws: 10 uniform candidates in the init box per dropped particle, then fresh stds.
+    th.manual_seed(5)
+    dropped = th.tensor([True, False, True, False, False, False])  # the first of each close pair
+    candidates = th.empty(DPP_CANDIDATES_PER_PARTICLE * 2, 2).uniform_(-0.5, 0.5)
+    new_stds = th.empty(6, 2).uniform_(0.0, 0.2)
+    picked = candidates[dpp_select(start[~dropped], candidates, 2)]
+    expected_means = start.clone()
+    expected_means[dropped] = picked
+    th.testing.assert_close(particles.means.detach(), expected_means)
+    th.testing.assert_close(particles.stds.detach(), th.where(dropped[:, None], new_stds, stds))
+    # The re-drawn particles overwrite their target copies; the others keep theirs.
+    th.testing.assert_close(particles.target_means[dropped], expected_means[dropped])
+    th.testing.assert_close(particles.target_stds[dropped], new_stds[dropped])
+    assert particles.target_means[~dropped].eq(0.0).all() and particles.target_stds[~dropped].eq(0.05).all()
 
 
 # --- factorised Q ------------------------------------------------------------------------------------
@@ -498,6 +630,19 @@ def test_means_start_and_are_redrawn_inside_the_init_range(resampling):
     assert int(particles.resample_(resampling, d_min=2.0)) > 0
     redrawn = ~th.isclose(particles.means, start).all(dim=-1)
     assert redrawn.any() and particles.means[redrawn].abs().max() <= 0.25
+
+
+def test_particles_start_uniform_with_their_targets_equal():
+    th.manual_seed(0)
+    particles = ActionParticles(4000, 2, sigma_max=0.3, init_range=0.5)
+    means, stds = particles.means.detach(), particles.stds.detach()
+    # Uniform in [-0.5, 0.5] and [0, 0.3]: the range, and the mean and variance within 5 standard errors.
+    for values, low, high in ((means, -0.5, 0.5), (stds, 0.0, 0.3)):
+        assert values.min() >= low and values.max() <= high
+        n, mean, variance = values.numel(), (low + high) / 2, (high - low) ** 2 / 12
+        assert abs(values.mean().item() - mean) < 5 * math.sqrt(variance / n)
+        assert abs(values.var().item() - variance) < 5 * variance * math.sqrt(0.8 / n)  # var of U's sample variance
+    assert th.equal(particles.target_means, means) and th.equal(particles.target_stds, stds)
 
 
 def test_d_min_auto_scales_with_the_init_range():

@@ -212,6 +212,26 @@ def test_the_paper_file_is_paper_hyperparams():
         assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1, **kwargs), params)
 
 
+def test_the_paper_file_holds_the_authors_values():
+    # Written out from sap-reference.md (the authors' code and scripts), not read from the file under test.
+    authors = dict(batch_size=100, learning_rate=1e-4, particle_learning_rate=1e-2, tau=0.001, gamma=0.99)
+    authors |= dict(learning_starts=10_000, particle_update_interval=100, n_timesteps=1_000_000)
+    policy = dict(sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)
+    # Their min_d is compared with the squared distance: d_min is its square root.
+    tasks = {
+        "HalfCheetah-v4": (128, [400, 300, 300], math.sqrt(0.3), "random", (0.5, 0.1, 0.01)),
+        "Ant-v4": (128, [400, 300, 300], math.sqrt(0.3), "random", (0.5, 0.1, 0.01)),
+        "Hopper-v4": (64, [400, 300], math.sqrt(0.1), "dpp", (0.5, 0.2, 0.1)),
+        "Swimmer-v4": (32, [400, 300], math.sqrt(0.1), "dpp", (0.5, 0.2, 0.1)),
+    }
+    for env_id, (n_particles, net_arch, d_min, resampling, alpha_grid) in tasks.items():
+        entry = load_hyperparams(env_id, PAPER_HYPERPARAMS_PATH)
+        assert {name: entry[name] for name in authors} == pytest.approx(authors), env_id
+        assert entry["policy_kwargs"] == {**policy, "n_particles": n_particles, "net_arch": net_arch}, env_id
+        assert entry["d_min"] == pytest.approx(d_min, abs=5e-4) and entry["resampling"] == resampling, env_id
+        assert entry["ent_coef"] in alpha_grid, env_id
+
+
 def test_sap_yml_holds_no_paper_entry():
     # The paper's N = 128 configuration lives in sap_paper.yml, so `--algo sap` never runs it unasked.
     for env_id in yaml.safe_load(HYPERPARAMS_PATH.read_text()):
