@@ -121,6 +121,14 @@ def test_soft_target_draws_the_target_particles():
             v = 0.2 * math.log(sum(math.exp(x / 0.2) for x in q))
             expected.append(data.rewards[b].item() + 0.9 * (1 - data.dones[b].item()) * v)
     np.testing.assert_allclose(target.squeeze(-1).numpy(), expected, rtol=1e-5, atol=1e-5)
+    # Drawn by itself, eps is one (N, D) draw that the whole minibatch shares.
+    with th.no_grad():
+        th.manual_seed(7)
+        drawn, _ = model.soft_target(data.rewards, data.dones, data.next_observations, 0.9)
+        th.manual_seed(7)
+        shared = th.randn(model.policy.n_particles, 1)
+        given, _ = model.soft_target(data.rewards, data.dones, data.next_observations, 0.9, noise=shared)
+    assert th.equal(drawn, given)
 
 
 def first_steps_model(**kwargs) -> SAP:
