@@ -210,6 +210,22 @@ def column_label(model: SAP) -> str:
     return f"{precision}{default}"
 
 
+def soft_target_products(model: SAP, batch_size: int) -> Callable[[], Any]:
+    """
+    :return: a call of the soft target's matrix products alone: ``B x N`` rows through every Linear of each target
+        critic's head, in the soft target's precision (its last layer in float32), the arithmetic that it cannot do
+        without; the first layer, split into a state part and an action part, costs far less
+    """
+    rows = batch_size * model.policy.n_particles
+    hidden = th.bfloat16 if model.target_precision_ == "bfloat16" else th.float32
+    operands = []
+    for head in model.critic_target.head_linears():
+        for k, linear in enumerate(head):
+            dtype = th.float32 if k == len(head) - 1 else hidden
+            operands.append((th.randn(rows, linear.in_features, dtype=dtype), linear.weight.detach().to(dtype).T))
+    return lambda: [x @ w for x, w in operands]
+
+
 def profile(args: argparse.Namespace, folder: Path) -> None:
     """Where one step goes, at the defaults and with the paper's configuration: each phase, timed on its own."""
     paper_n = PAPER_HYPERPARAMS["policy_kwargs"]["n_particles"]
@@ -251,6 +267,9 @@ def profile(args: argparse.Namespace, folder: Path) -> None:
         phases: dict[str, Callable[[], Any] | None] = {
             "soft target (B x N Q_target)": lambda m=model, d=data: m.soft_target(
                 d.rewards, d.dones, d.next_observations, m.gamma
+            ),
+            "its matrix products alone (B x N rows through each head)": (
+                soft_target_products(model, model.batch_size) if model.critic_target.relu_heads else None
             ),
             "critic update, target included": critic_step,
             "alpha step (ent_coef='auto'), its evaluation included": (

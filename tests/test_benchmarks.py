@@ -22,6 +22,7 @@ from filelock import FileLock
 from benchmarks import figures, measure, protocol, report, run, specs, study, tables
 from benchmarks.records import Run, describe
 from benchmarks.training import RunSpec
+from sb3_sap import SAP
 
 ROOT = Path(__file__).resolve().parents[1]
 ENV = "Pendulum-v1"
@@ -509,6 +510,7 @@ def test_the_profile_labels_come_from_the_runs(monkeypatch, tmp_path):
     header, rows = table[0], {row[0]: row[1:] for row in table[2:]}
     assert header[1].startswith("defaults: ") and header[2].startswith("paper's N=8: "), text
     assert rows["c (particle_update_interval)"] == ["10", "7"], text
+    assert all(float(ms) >= 0 for ms in rows["its matrix products alone (B x N rows through each head)"]), text
     # A phase that a configuration does not have is a dash, not a time.
     for phase in ("alpha step (ent_coef='auto'), its evaluation included", "acting without refinement"):
         assert rows[phase][0] == "-" and float(rows[phase][1]) > 0, text
@@ -767,3 +769,10 @@ def test_keep_models_needs_checkpoints(capsys):
     with pytest.raises(SystemExit) as stop:
         run.main(["--algos", "sap", "--envs", ENV, "--seeds", "0", "--budget", "200", "--keep-models"])
     assert stop.value.code == 2 and "--keep-models" in capsys.readouterr().err
+
+
+def test_the_soft_target_products_are_the_heads_products_on_b_x_n_rows():
+    model = SAP("MlpPolicy", "Pendulum-v1", policy_kwargs=dict(net_arch=[16, 8], n_particles=8, n_critics=2))
+    products = measure.soft_target_products(model, 16)()
+    # Two heads, each 16 -> 8 -> 1 after the split first layer, on 16 x 8 rows.
+    assert [tuple(product.shape) for product in products] == [(128, 8), (128, 1)] * 2
