@@ -1,7 +1,8 @@
-"""rl-zoo3 integration: SAP in ``ALGOS``, its default ``sap.yml``, and an optuna sampler.
+"""rl-zoo3 integration: SAP in ``ALGOS``, its default ``sap.yml``, rl-zoo3's schedules for its particle learning rate,
+and an optuna sampler.
 
-rl-zoo3 has no plugin mechanism, so :func:`register` fills in its module-level tables, by itself when ``rl_zoo3`` is
-imported (``sb3_sap_zoo_hook``); calling it again changes nothing.
+rl-zoo3 has no plugin mechanism, so :func:`register` fills in its module-level tables and wraps two methods of its
+``ExperimentManager``, by itself when ``rl_zoo3`` is imported (``sb3_sap_zoo_hook``); calling it again changes nothing.
 """
 
 import inspect
@@ -65,7 +66,8 @@ def convert_sap_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
 
 
 def register() -> None:
-    """Add SAP to rl-zoo3: ``ALGOS["sap"]``, the default ``--conf-file`` for ``--algo sap`` and the samplers."""
+    """Add SAP to rl-zoo3: ``ALGOS["sap"]``, the default ``--conf-file`` for ``--algo sap``, ``lin_<x>`` for
+    ``particle_learning_rate`` and the samplers."""
     from rl_zoo3 import exp_manager, hyperparams_opt, utils
 
     utils.ALGOS["sap"] = SAP
