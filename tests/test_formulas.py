@@ -243,6 +243,29 @@ def test_stochastic_predict_samples_the_softmax_policy(n_critics):
     np.testing.assert_allclose(counts / n, probs, atol=4 * np.sqrt(0.25 / n))
 
 
+def test_stochastic_predict_weighs_the_drawn_particles_not_their_means(monkeypatch):
+    model = make_model(ent_coef=0.02, policy_kwargs=dict(n_particles=4))
+    model.learn(100)
+    # A draw a_i far from each mean mu_i: the softmax must be over Q(s, a_i), and the action a_i itself.
+    means = th.tensor([[-0.9], [-0.3], [0.2], [0.8]])
+    drawn = th.tensor([[0.7], [-0.8], [0.1], [-0.2]])
+    with th.no_grad():
+        model.particles.means.copy_(means)
+        model.particles.stds.fill_(0.3)
+    monkeypatch.setattr(
+        model.particles, "sample", lambda target=False, noise=None, n_sets=None: (drawn.expand(n_sets, 4, 1), None)
+    )
+    obs = th.tensor([[0.5]])
+    probs = th.softmax(th.tensor([acting_q(model, obs, a[None]) for a in drawn]) / 0.02, dim=0).numpy()
+    by_means = th.softmax(th.tensor([acting_q(model, obs, m[None]) for m in means]) / 0.02, dim=0).numpy()
+    n = 20_000
+    assert np.abs(probs - by_means).max() > 20 * np.sqrt(0.25 / n), "the two rules must differ for the test to tell them apart"
+    actions, _ = model.predict(np.full((n, 1), 0.5, dtype=np.float32), deterministic=False)
+    counts = np.array([(np.isclose(actions[:, 0], 2.0 * a)).sum() for a in drawn[:, 0].tolist()])
+    assert counts.sum() == n
+    np.testing.assert_allclose(counts / n, probs, atol=4 * np.sqrt(0.25 / n))
+
+
 # --- particle gradients (eq. 7 and 8) -------------------------------------------------------------
 
 
