@@ -342,8 +342,9 @@ def test_particle_gradient_vanishes_where_the_clip_is_active():
     noise = th.tensor([[1.0], [1.0], [-1.0]])  # particles 0 and 2 land outside [-1, 1]
     p.zero_grad()
     model.particle_objective(th.zeros(4, 1), noise=noise)[0].backward()
-    assert p.means.grad[0].item() == 0.0 and p.means.grad[2].item() == 0.0
-    assert p.means.grad[1].item() != 0.0
+    for grad in (p.means.grad, p.stds.grad):
+        assert grad[0].item() == 0.0 and grad[2].item() == 0.0
+        assert grad[1].item() != 0.0
 
 
 def test_particle_step_leaves_the_critic_alone():
