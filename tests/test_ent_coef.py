@@ -8,7 +8,7 @@ import torch as th
 from conftest import adam_first_step
 
 from sb3_sap import SAP
-from sb3_sap.sap.sap import ENTROPY_STATES, TARGET_ENTROPY_FRACTION, spread_states
+from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
 
 SMALL = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32], n_particles=8), learning_rate=3e-3)
 
@@ -16,7 +16,8 @@ SMALL = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32,
 def test_auto_defaults():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", **SMALL)
     assert model.policy.ent_coef_tensor.item() == pytest.approx(1.0)
-    assert model.target_entropy_value == pytest.approx(TARGET_ENTROPY_FRACTION * math.log(8))
+    # "auto": half the entropy of a uniform softmax over N = 8, as the docs state.
+    assert model.target_entropy_value == pytest.approx(0.5 * math.log(8))
     assert SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto_0.1", **SMALL).policy.ent_coef_tensor.item() == pytest.approx(0.1)
 
 
