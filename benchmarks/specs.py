@@ -91,9 +91,12 @@ TABLES = [
     measured("long-run-screens", "target-acting-halfcheetah-s10", "target-acting"),
     measured("long-run-screens", "target-acting-sigma-0.2-s30", "target-acting"),
     measured("long-run-screens", "target-acting-entry-s30", "target-acting"),
-    # Speed: the defaults beside SAC at one thread and at two, acting by N, each fast path, a gradient step by phase.
+    # Speed: the defaults beside SAC at one thread and at two, then with each set of torch's kernels in one session,
+    # acting by N, each fast path, a gradient step by phase.
     measured("speed", "speed", "speed"),
     measured("speed", "speed-2-threads", "speed"),
+    measured("speed", "speed-avx512", "speed"),
+    measured("speed", "speed-avx2", "speed"),
     measured("speed", "acting", "acting"),
     measured("speed", "fast-paths", "fast-paths"),
     measured("speed", "profile", "profile"),
