@@ -36,15 +36,21 @@ def make_model(**kwargs) -> SAP:
     return SAP("MlpPolicy", env, **sap_kwargs(defaults, paper_policy, kwargs))
 
 
-def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor) -> th.Tensor:
-    """Q_k(s, a) as a plain MLP on the concatenation [s; a], rebuilt from the split first layer."""
-    state_layer, action_layer, head = critic.state_layers[index], critic.action_layers[index], critic.heads[index]
+def joint_layer(critic, index: int) -> nn.Linear:
+    """The first layer of Q_k as one Linear on the concatenation [s; a], rebuilt from its split state and action parts."""
+    state_layer, action_layer = critic.state_layers[index], critic.action_layers[index]
     joint = nn.Linear(state_layer.in_features + action_layer.in_features, state_layer.out_features)
     with th.no_grad():
         joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
         joint.bias.copy_(state_layer.bias)
+    return joint
+
+
+def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor, joint: nn.Linear | None = None) -> th.Tensor:
+    """Q_k(s, a) as a plain MLP on the concatenation [s; a], its first layer ``joint`` (by default rebuilt)."""
+    joint = joint_layer(critic, index) if joint is None else joint
     features = critic.extract_features(obs, critic.features_extractor)
-    return head(joint(th.cat([features, action], dim=-1))).squeeze(-1)
+    return critic.heads[index](joint(th.cat([features, action], dim=-1))).squeeze(-1)
 
 
 # --- soft value and softmax policy ---------------------------------------------------------------
@@ -146,22 +152,21 @@ def test_critic_step_descends_the_squared_error_to_the_soft_target():
     model.replay_buffer.sample = lambda *args, **kwargs: batch
     targets = []
     soft_target = model.soft_target
-    model.soft_target = lambda *args, **kwargs: targets.append(soft_target(*args, **kwargs)) or targets[-1]
+
+    def recorded_soft_target(*args, **kwargs):
+        targets.append(soft_target(*args, **kwargs))
+        return targets[-1]
+
+    model.soft_target = recorded_soft_target
     before = copy.deepcopy(model.critic)
     model.train(gradient_steps=1, batch_size=5)
     y = targets[0][0].squeeze(-1)
     # The reference: each Q as a plain MLP on [s; a], its loss the mean squared error, summed over the critics.
-    features = before.extract_features(batch.observations, before.features_extractor)
-    loss, joints = th.zeros(()), {}
-    for k in range(2):
-        state_layer, action_layer, head = before.state_layers[k], before.action_layers[k], before.heads[k]
-        joint = nn.Linear(state_layer.in_features + action_layer.in_features, state_layer.out_features)
-        with th.no_grad():
-            joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
-            joint.bias.copy_(state_layer.bias)
-        q = head(joint(th.cat([features, batch.actions], dim=-1))).squeeze(-1)
+    joints = [joint_layer(before, k) for k in range(2)]
+    loss = th.zeros(())
+    for k, joint in enumerate(joints):
+        q = q_concat(before, k, batch.observations, batch.actions, joint)
         loss = loss + sum((q[b] - y[b]) ** 2 for b in range(5)) / 5
-        joints[k] = joint
     assert model.logger.name_to_value["train/critic_loss"] == pytest.approx(loss.item(), rel=1e-5)
     loss.backward()
     # Each weight moves against its gradient, by Adam's first step.
@@ -196,15 +201,16 @@ def test_target_critic_is_polyak_averaged_every_target_update_interval(interval)
     tau = 0.25  # far from 0 and 1, so that neither "no update" nor "copy" passes
     model = make_model(tau=tau, target_update_interval=interval, particle_update_interval=1000, ent_coef=0.3)
     model.learn(40)
-    for step in range(1, 5):
+    for _ in range(4):
         old_target = [w.detach().clone() for w in model.critic_target.parameters()]
         model.train(gradient_steps=1, batch_size=5)
         critic, target = list(model.critic.parameters()), list(model.critic_target.parameters())
+        updated = model._n_updates % interval == 0
         for old, online, new in zip(old_target, critic, target, strict=True):
             # target <- (1 - tau) target + tau critic, with the critic *after* its step; between updates, unchanged.
-            expected = (1 - tau) * old + tau * online.detach() if (model._n_updates % interval == 0) else old
+            expected = (1 - tau) * old + tau * online.detach() if updated else old
             th.testing.assert_close(new.detach(), expected, rtol=1e-6, atol=1e-7)
-        assert any(not th.equal(old, new) for old, new in zip(old_target, target, strict=True)) == (step % interval == 0)
+        assert any(not th.equal(old, new) for old, new in zip(old_target, target, strict=True)) == updated
 
 
 def acting_q(model: SAP, obs: th.Tensor, action: th.Tensor) -> float:
