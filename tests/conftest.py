@@ -1,3 +1,4 @@
+import math
 import random
 
 import numpy as np
@@ -35,6 +36,17 @@ def sap_kwargs(*parts: dict) -> dict:
     if policy_kwargs:
         merged["policy_kwargs"] = policy_kwargs
     return merged
+
+
+def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> list[float]:
+    """:return: for each state (row), ``-sum_i p_i log p_i`` with ``p = softmax_i(q_i / alpha)``, in plain Python"""
+    entropies = []
+    for row in q_values.double().tolist():
+        top = max(row)
+        weights = [math.exp((q - top) / alpha) for q in row]
+        probs = [w / sum(weights) for w in weights]
+        entropies.append(-sum(p * math.log(p) for p in probs if p > 0))
+    return entropies
 
 
 def adam_first_step(gradient, lr: float, eps: float = 1e-8):

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from conftest import adam_first_step
+from conftest import adam_first_step, softmax_entropy_by_hand
 
 from sb3_sap import SAP
 from sb3_sap.sap.sap import ENTROPY_STATES, spread_states
@@ -49,17 +49,6 @@ def test_alpha_settles_where_the_acting_entropy_meets_its_target():
     assert acting_entropy(model) == pytest.approx(1.0, abs=0.35)
 
 
-def softmax_entropy_by_hand(q_values: th.Tensor, alpha: float) -> float:
-    """The mean over states of ``-sum_i p_i log p_i``, ``p = softmax_i(q_i / alpha)``, one state at a time."""
-    entropies = []
-    for row in q_values.double().tolist():
-        top = max(row)
-        weights = [math.exp((q - top) / alpha) for q in row]
-        probs = [w / sum(weights) for w in weights]
-        entropies.append(-sum(p * math.log(p) for p in probs if p > 0))
-    return sum(entropies) / len(entropies)
-
-
 def test_policy_entropy_is_the_acting_policys():
     model = SAP("MlpPolicy", "Pendulum-v1", ent_coef="auto", seed=0, target_precision="float32", **SMALL)
     model.learn(200)
@@ -71,7 +60,8 @@ def test_policy_entropy_is_the_acting_policys():
         features = model.critic.extract_features(data.observations, model.critic.features_extractor)
         actions, _ = model.particles.sample()
         q_values = model.critic.q_particles(features, actions).mean(dim=0)
-    assert got == pytest.approx(softmax_entropy_by_hand(q_values, model.policy.ent_coef_tensor.item()), rel=1e-5)
+    entropies = softmax_entropy_by_hand(q_values, model.policy.ent_coef_tensor.item())
+    assert got == pytest.approx(sum(entropies) / len(entropies), rel=1e-5)
 
 
 def test_a_fixed_float_stays_fixed():

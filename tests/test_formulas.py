@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from conftest import adam_first_step, sap_kwargs
+from conftest import adam_first_step, sap_kwargs, softmax_entropy_by_hand
 from stable_baselines3.common.envs import IdentityEnvBox
 from torch import nn
 
@@ -77,10 +77,7 @@ def test_soft_value_is_stable_at_tiny_alpha_and_large_q():
 def test_softmax_entropy_matches_its_definition():
     q = th.tensor([[0.0, 1.0, 2.0], [5.0, 5.0, 5.0]])
     alpha = 0.7
-    for row, got in zip(q, softmax_entropy(q, alpha), strict=True):
-        p = [math.exp(v / alpha) for v in row.tolist()]
-        p = [x / sum(p) for x in p]
-        assert got.item() == pytest.approx(-sum(x * math.log(x) for x in p), rel=1e-5)
+    assert softmax_entropy(q, alpha).tolist() == pytest.approx(softmax_entropy_by_hand(q, alpha), rel=1e-5)
 
 
 def test_soft_target_matches_reference():
