@@ -67,6 +67,7 @@ def build(algo: str, hyperparams: dict[str, Any], learning_starts: int, folder: 
     hyperparams = dict(hyperparams)
     if issubclass(ALGOS[algo], OffPolicyAlgorithm):
         hyperparams["learning_starts"] = learning_starts
+        hyperparams.pop("warmup_steps", None)  # SAP's warm-up ends with it, so that the timed part acts by the policy
     spec = RunSpec(algo, CHEETAH, 0, budget=None, eval_freq=0, eval_episodes=1, hyperparams=hyperparams)
     model, _ = zoo_manager(spec, folder).setup_experiment()
     return model

@@ -87,7 +87,8 @@ def variant_spec(env_id: str, variant: str) -> tuple[str, dict[str, Any]]:
     :param env_id: the task
     :param variant: a key of ``VARIANTS``
     :return: the variant's algorithm folder and its overrides. A variant that changes nothing in sap.yml's
-        entry for the task is the plain ``sap`` run (e.g. ``n128`` on Walker2d-v4), so it runs once.
+        entry for the task is the plain ``sap`` run (e.g. ``sap``, weighted with random resampling, on HalfCheetah-v4),
+        so it runs once.
     """
     overrides = VARIANTS[variant]
     entry = entry_values(env_id)

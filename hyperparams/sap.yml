@@ -53,7 +53,7 @@ Pendulum-v1:
 # HalfCheetah: tuned for short budgets by rl-zoo3's optimizer (30k steps, values rounded):
 #   python -m rl_zoo3.train --algo sap --env HalfCheetah-v4 -n 30000 -optimize --n-trials 40 --sampler tpe
 #     --pruner median --n-startup-trials 5 --n-evaluations 3 --eval-episodes 5 --num-threads 1
-#     --storage benchmarks/results/tuning/sap-HalfCheetah-v4-30k.log --study-name sap-HalfCheetah-v4-30k
+#     --storage sap-HalfCheetah-v4-30k.log --study-name sap-HalfCheetah-v4-30k
 #     -params learning_starts:3000 -f logs --no-optim-plots --seed 1 --device cpu
 HalfCheetah-v4:
   <<: *default_entry

@@ -13,7 +13,8 @@
 default: &paper
   n_timesteps: !!float 1e6          # authors
   policy: 'MlpPolicy'
-  learning_starts: 10000            # authors
+  learning_starts: 100              # authors: gradient steps from the first minibatch
+  warmup_steps: 10000               # authors: 10,000 steps acting by a uniformly picked particle
   batch_size: 100                   # authors
   learning_rate: !!float 1e-4       # authors
   particle_learning_rate: !!float 1e-2  # authors

@@ -140,8 +140,13 @@ def export_onnx(
 
 def export_torchscript(model: SAP | ActionParticlePolicy, path: str | Path, channels_last: bool | None = None) -> Path:
     """
-    Write the deterministic policy as a TorchScript file, for ``torch.jit.load`` alone; the arguments and the input
-    are :func:`export_onnx`'s.
+    Write the deterministic policy as a TorchScript file, for ``torch.jit.load`` alone; its input and output are
+    :func:`export_onnx`'s.
+
+    :param model: a trained SAP model, or its policy
+    :param path: where to write the TorchScript file
+    :param channels_last: as :func:`export_onnx`'s: the image layout the file takes (``None``: the model's environment's)
+    :return: the path written
     """
     actor = _actor(model, channels_last)
     path = Path(path)

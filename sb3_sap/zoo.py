@@ -24,6 +24,10 @@ def sample_sap_params(trial: optuna.Trial, n_actions: int, n_envs: int, addition
     ranges hold the paper's and the authors' values (batches are powers of two) and SAP's defaults (for alpha and
     d_min, which follow rules, their values on a 6-D task).
 
+    :param trial: the Optuna trial that samples the values
+    :param n_actions: the action dimension (unused)
+    :param n_envs: the number of environments (unused)
+    :param additional_args: rl-zoo3's extra arguments (unused)
     :return: keyword arguments of :class:`sb3_sap.SAP`
     """
     sampled: dict[str, Any] = {

@@ -193,8 +193,10 @@ def assert_built_with(model: SAP, entry: dict) -> None:
 def test_default_entry_is_what_sap_builds_without_options():
     # `SAP("MlpPolicy", env)` and `--algo sap` on a task without an entry are the same configuration.
     entry = load_hyperparams("default")
-    # The entry names every setting in which the defaults differ from the paper's, so it reads on its own.
-    assert set(PAPER_HYPERPARAMS) <= set(entry), set(PAPER_HYPERPARAMS) - set(entry)
+    # The entry names every setting in which the defaults differ from the paper's, so it reads on its own. The
+    # warm-up is as long in both: the defaults' (warmup_steps None) ends with their learning_starts.
+    assert set(PAPER_HYPERPARAMS) - {"warmup_steps"} <= set(entry), set(PAPER_HYPERPARAMS) - set(entry)
+    assert "warmup_steps" not in entry and entry["learning_starts"] == PAPER_HYPERPARAMS["warmup_steps"]
     assert_built_with(SAP("MlpPolicy", "Pendulum-v1", buffer_size=1), entry)
 
 
@@ -215,7 +217,7 @@ def test_the_paper_file_is_paper_hyperparams():
 def test_the_paper_file_holds_the_authors_values():
     # Written out from sap-reference.md (the authors' code and scripts), not read from the file under test.
     authors = dict(batch_size=100, learning_rate=1e-4, particle_learning_rate=1e-2, tau=0.001, gamma=0.99)
-    authors |= dict(learning_starts=10_000, particle_update_interval=100, n_timesteps=1_000_000)
+    authors |= dict(learning_starts=100, warmup_steps=10_000, particle_update_interval=100, n_timesteps=1_000_000)
     policy = dict(sigma_max=0.1, n_critics=1, refine_steps=0, particle_init_range=1.0)
     # Their min_d is compared with the squared distance: d_min is its square root.
     tasks = {

@@ -6,7 +6,8 @@ import torch as th
 from stable_baselines3.common.utils import polyak_update
 from torch import nn
 
-# The authors' DPP re-draw: RBF bandwidth, jitter on the kernel diagonal, and uniform candidates per re-drawn particle.
+# The DPP re-draw: the authors' RBF bandwidth and jitter on the kernel diagonal, and the uniform candidates per re-drawn
+# particle (the authors draw 10,000 candidates in all).
 DPP_BANDWIDTH = 0.1
 DPP_JITTER = 0.01
 DPP_CANDIDATES_PER_PARTICLE = 10

@@ -1,8 +1,8 @@
 """Per-state refinement of the chosen particle by gradient ascent on Q: a mechanism beyond the paper.
 
 The particles are shared by all states, so SAP's deterministic action is one of N fixed points, whatever the state.
-Refinement makes it per-state: a few normalised gradient steps on ``Q(s, .)`` from the chosen particle. It changes how
-SAP acts, not what it learns.
+Refinement makes it per-state: a few normalised gradient steps on ``Q(s, .)`` from the chosen particle. It changes the
+actions SAP takes (and so the data its critic learns from), not the soft target or the particle step.
 """
 
 from collections.abc import Callable
@@ -36,6 +36,8 @@ def refine_actions(q_and_gradient: QAndGradient, actions: th.Tensor, n_steps: in
     does not, ``a`` stays and its next step is half as long, so Q never falls.
 
     :param q_and_gradient: Q and its gradient (``ParticleCritic.mean_q_and_gradient``, :func:`autograd_q_and_gradient`)
+    :param actions: each state's starting action ``(B, D)``, in the scaled action space ``[-1, 1]^D``
+    :param n_steps: the number of steps; 0 returns ``actions`` as they are
     :param step_size: length of the first step, in the scaled action space
     :return: the refined actions, detached
     """

@@ -103,7 +103,8 @@ class SAP(OffPolicyAlgorithm):
     :param learning_rate: learning rate of the Q network and of log alpha, or a schedule (authors' code: 1e-4)
     :param particle_learning_rate: learning rate of the particle means and stds, or a schedule (authors' code: 1e-2)
     :param buffer_size: size of the replay buffer (authors' code: 1e6)
-    :param learning_starts: how many steps to collect before the first gradient step
+    :param learning_starts: how many steps to collect before the first gradient step (authors' code: from the first
+        minibatch, 100)
     :param warmup_steps: steps at the start in which SAP acts by a uniformly picked particle's Gaussian instead of its
         policy (``None``: ``learning_starts``). The authors train meanwhile: ``learning_starts=batch_size,
         warmup_steps=10_000``
@@ -133,9 +134,9 @@ class SAP(OffPolicyAlgorithm):
         and Hopper) or ``"none"``
     :param target_update_interval: gradient steps between two Polyak updates of the target critic
     :param target_precision: how the soft target's B x N evaluation runs (``fast.ParticleQEvaluator``): ``"float32"``
-        (the critic itself), ``"bfloat16"`` (Q within 2% of its spread, typically 0.1%) or ``"auto"``: bfloat16 where
-        the hardware multiplies it fast, chosen once, kept in ``target_precision_`` and by a saved model, and printed
-        at ``verbose=1``
+        (the critic itself), ``"bfloat16"`` (Q within 2% of its spread, typically 0.1%; ReLU critics only) or
+        ``"auto"``: bfloat16 where the hardware multiplies it fast and the critic is ReLU, float32 elsewhere, chosen
+        once, kept in ``target_precision_`` and by a saved model, and printed at ``verbose=1``
     :param stats_window_size: window size for the rollout logging
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: arguments of the policy (``net_arch``, ``n_particles``, ``refine_steps``, ...)
@@ -316,6 +317,7 @@ class SAP(OffPolicyAlgorithm):
     @th.no_grad()
     def policy_entropy(self, observations: PyTorchObs) -> th.Tensor:
         """
+        :param observations: a batch of observations, as the replay buffer gives them
         :return: the mean entropy of the acting policy, ``softmax_i(Q(s, a_i) / alpha)`` with the online critic and a
             draw of the particles, over a batch of observations: what ``ent_coef="auto"`` drives to ``target_entropy``
         """
