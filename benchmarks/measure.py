@@ -472,6 +472,8 @@ def greedy(args: argparse.Namespace, folder: Path) -> None:
     spec = json.loads((args.checkpoint / SPEC).read_text())["spec"]
     model = SAP.load(found[max(found) if args.step is None else args.step], device="cpu")
     policy, env = model.policy, gym.make(spec["env_id"])
+    if not isinstance(policy.observation_space, gym.spaces.Box):
+        raise SystemExit(f"--checkpoint: the grid's argmax of Q takes Box observations, not {policy.observation_space}")
     axis = th.linspace(-1.0, 1.0, args.grid)
     grid = th.cartesian_prod(*[axis] * policy.action_space.shape[0]).reshape(-1, policy.action_space.shape[0])
     if len(grid) > 20_000:
