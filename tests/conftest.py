@@ -4,6 +4,7 @@ import random
 import numpy as np
 import pytest
 import torch as th
+from torch import nn
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -53,3 +54,22 @@ def adam_first_step(gradient, lr: float, eps: float = 1e-8):
     """The change that Adam's first step (from zero moments) makes to a parameter of gradient ``gradient`` (a float or
     a tensor): the bias corrections leave ``-lr * g / (|g| + eps)``."""
     return -lr * gradient / (abs(gradient) + eps)
+
+
+def joint_layer(critic, index: int) -> nn.Linear:
+    """The first layer of Q_k as one Linear on the concatenation [s; a], rebuilt from its split state and action parts."""
+    state_layer, action_layer = critic.state_layers[index], critic.action_layers[index]
+    joint = nn.Linear(
+        state_layer.in_features + action_layer.in_features, state_layer.out_features, dtype=state_layer.weight.dtype
+    )
+    with th.no_grad():
+        joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
+        joint.bias.copy_(state_layer.bias)
+    return joint
+
+
+def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor, joint: nn.Linear | None = None) -> th.Tensor:
+    """Q_k(s, a) as a plain MLP on the concatenation [s; a], its first layer ``joint`` (by default rebuilt)."""
+    joint = joint_layer(critic, index) if joint is None else joint
+    features = critic.extract_features(obs, critic.features_extractor)
+    return critic.heads[index](joint(th.cat([features, action], dim=-1))).squeeze(-1)

@@ -7,9 +7,8 @@ import math
 import numpy as np
 import pytest
 import torch as th
-from conftest import adam_first_step, sap_kwargs, softmax_entropy_by_hand
+from conftest import adam_first_step, joint_layer, q_concat, sap_kwargs, softmax_entropy_by_hand
 from stable_baselines3.common.envs import IdentityEnvBox
-from torch import nn
 
 from sb3_sap import SAP
 from sb3_sap.sap.particles import (
@@ -34,23 +33,6 @@ def make_model(**kwargs) -> SAP:
     # checks the others against it).
     paper_policy = dict(target_precision="float32", policy_kwargs=dict(refine_steps=0, particle_init_range=1.0))
     return SAP("MlpPolicy", env, **sap_kwargs(defaults, paper_policy, kwargs))
-
-
-def joint_layer(critic, index: int) -> nn.Linear:
-    """The first layer of Q_k as one Linear on the concatenation [s; a], rebuilt from its split state and action parts."""
-    state_layer, action_layer = critic.state_layers[index], critic.action_layers[index]
-    joint = nn.Linear(state_layer.in_features + action_layer.in_features, state_layer.out_features)
-    with th.no_grad():
-        joint.weight.copy_(th.cat([state_layer.weight, action_layer.weight], dim=1))
-        joint.bias.copy_(state_layer.bias)
-    return joint
-
-
-def q_concat(critic, index: int, obs: th.Tensor, action: th.Tensor, joint: nn.Linear | None = None) -> th.Tensor:
-    """Q_k(s, a) as a plain MLP on the concatenation [s; a], its first layer ``joint`` (by default rebuilt)."""
-    joint = joint_layer(critic, index) if joint is None else joint
-    features = critic.extract_features(obs, critic.features_extractor)
-    return critic.heads[index](joint(th.cat([features, action], dim=-1))).squeeze(-1)
 
 
 # --- soft value and softmax policy ---------------------------------------------------------------

@@ -1,9 +1,11 @@
 """Per-state refinement of the chosen particle (``refine_steps``): the formula against a plain loop, and the policy."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch as th
-from conftest import sap_kwargs
+from conftest import q_concat, sap_kwargs
 from torch import nn
 
 from sb3_sap import SAP
@@ -206,14 +208,24 @@ def test_the_policy_refines_the_chosen_particle():
     policy = model.policy
     observations = th.as_tensor(np.stack([model.observation_space.sample() for _ in range(16)]))
     with th.no_grad():
+        deterministic = policy._predict(observations, deterministic=True)
+    # The reference, one state at a time in float64: Q the mean of the critics as plain MLPs on [s; a], the best particle
+    # mean by a loop over the particles, and the plain loop's climb from it.
+    critic, means = copy.deepcopy(policy.critic).double(), policy.particles.means.detach().double()
+    n_critics = len(critic.heads)
+    for state, action in zip(observations.double(), deterministic, strict=True):
+
+        def q(actions: th.Tensor, state: th.Tensor = state) -> th.Tensor:
+            states = state[None].expand(len(actions), -1)
+            with th.no_grad():
+                return sum(q_concat(critic, k, states, actions) for k in range(n_critics)) / n_critics
+
+        best = max(range(len(means)), key=lambda i: float(q(means[i : i + 1])[0]))
+        np.testing.assert_allclose(action, reference_refinement(q, means[best].tolist(), 5, 0.2), atol=1e-4)
+    # The action is now per-state: better than the best shared particle, and no longer one of them.
+    with th.no_grad():
         features = policy.critic.extract_features(observations, policy.critic.features_extractor)
         q_means = policy.particle_q_values(features, policy.particles.means)
-    chosen = policy.particles.means[q_means.argmax(dim=1)]
-    with th.no_grad():
-        deterministic = policy._predict(observations, deterministic=True)
-    expected = refine_actions(acting_q(policy, features), chosen, 5, 0.2)
-    th.testing.assert_close(deterministic, expected)
-    # The action is now per-state: better than the best shared particle, and no longer one of them.
     q_refined = policy.critic.q_actions(features, deterministic).mean(dim=0)
     assert th.all(q_refined >= q_means.max(dim=1).values) and th.any(q_refined > q_means.max(dim=1).values)
     # Stochastic: the sampled particle's noise stays, around the refined mean. The draws are replayed by seed.
