@@ -204,7 +204,9 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
                 record = run.record
                 seconds = record.get("learn_seconds", 0.0) - record.get("eval_seconds", 0.0)
                 seconds -= record.get("checkpoint_seconds", 0.0)
-                rate = f"{run.timesteps[-1] / seconds:.0f}" if folder != "random" and seconds > 0 else "-"
+                # A run still in its warm-up of random actions has no training speed to show yet.
+                warming_up = run.timesteps[-1] <= int(record.get("config", {}).get("learning_starts", 0))
+                rate = f"{run.timesteps[-1] / seconds:.0f}" if folder != "random" and seconds > 0 and not warming_up else "-"
                 hours = f"{record['wall_seconds'] / 3600:.1f}" if "wall_seconds" in record else "-"
                 rows.append(
                     f"| {env_id} | {label(folder)} | {record['seed']} | {record['status']} | {run.timesteps[-1]:,} | "
@@ -218,7 +220,8 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
         "",
         f"Records: `{shown(RESULTS / records)}`; evaluation every {runs[0].record['eval_freq']:,} steps over "
         f"{runs[0].record['eval_episodes']} episodes (deterministic). steps/s: environment steps per second of training, "
-        "evaluations and checkpoints excluded, one torch thread each, beside up to five other runs on the machine's two "
+        "evaluations and checkpoints excluded and the warm-up included (none shown for a run still in it), one torch "
+        "thread each, beside up to five other runs on the machine's two "
         "cores: a record of the runs, not a comparison of speeds (the speed study is). Normalised: "
         "(SAP - random) / (SAC - random) of the scores, SAC of the same seed.  ",
         f"{machines_line(machines)}.  ",

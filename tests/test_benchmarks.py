@@ -660,22 +660,25 @@ def test_the_predicted_soft_value_is_reward_and_bonus_over_one_minus_gamma():
 
 
 def test_the_long_run_table_normalises_sap_and_its_variants_against_sac_of_the_same_seed(tmp_path):
-    def add(folder: str, algo: str, returns: list[float], status: str = "running") -> None:
+    def add(folder: str, algo: str, returns: list[float], status: str = "running", learning_starts: int = 0) -> None:
         steps = 10_000 * np.arange(1, len(returns) + 1) if algo != "random" else np.array([0])
         buffer = io.BytesIO()
         np.savez(buffer, timesteps=steps, results=np.array(returns)[:, None])
-        record = {"folder": folder, "algo": algo, "env_id": ENV, "seed": 0, "status": status, "config": {}, "machine": "m"}
+        record = {"folder": folder, "algo": algo, "env_id": ENV, "seed": 0, "status": status, "machine": "m"}
+        record |= {"config": {"learning_starts": learning_starts}, "learn_seconds": 100.0, "eval_seconds": 20.0}
         study.add_run(tmp_path, {**record, "commit": "c" * 40, "eval_freq": 10_000, "eval_episodes": 1}, buffer.getvalue())
 
     add("random", "random", [-10.0], "finished")
     add("sac", "sac", [0.0, 10.0, 20.0, 30.0])
     add("sap", "sap", [0.0, 30.0, 50.0])
-    add("sap-gamma-0.9995", "sap", [10.0, 20.0])
-    rows = [line for line in tables.long_runs(str(tmp_path), [ENV], last=2) if line.startswith(f"| {ENV}")]
-    assert [row.split(" | ")[1] for row in rows] == ["SAP", "SAP, gamma 0.9995", "SAC", "random policy"]
+    add("sap-gamma-0.9995", "sap", [10.0, 20.0], learning_starts=20_000)
+    rows = [line.split(" | ") for line in tables.long_runs(str(tmp_path), [ENV], last=2) if line.startswith(f"| {ENV}")]
+    assert [row[1] for row in rows] == ["SAP", "SAP, gamma 0.9995", "SAC", "random policy"]
     # Each against SAC at the steps both reached: (40 - -10) / (15 - -10) and (15 - -10) / (5 - -10).
-    assert rows[0].split(" | ")[7] == "2.00 at 30,000"
-    assert rows[1].split(" | ")[7] == "1.67 at 20,000"
+    assert rows[0][7] == "2.00 at 30,000"
+    assert rows[1][7] == "1.67 at 20,000"
+    # steps/s: the steps over the seconds of training, evaluations left out; none for a run still in its warm-up.
+    assert rows[0][8] == "375" and rows[2][8] == "500" and rows[1][8] == "-"
 
 
 def test_the_screens_table_sets_each_screen_beside_the_long_runs_at_its_last_step(tmp_path):
