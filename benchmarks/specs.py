@@ -86,6 +86,7 @@ TABLES = [
     measured("long-run-screens", "greedy-entry-780k", "greedy"),
     measured("long-run-screens", "greedy-entry-990k", "greedy"),
     measured("long-run-screens", "greedy-halfcheetah-s10-990k", "greedy"),
+    measured("long-run-screens", "greedy-halfcheetah-s20-990k", "greedy"),
     # Whether acting by the target critic plays better: every kept checkpoint of a run, by each critic.
     measured("long-run-screens", "target-acting-swimmer-s0", "target-acting"),
     measured("long-run-screens", "target-acting-halfcheetah-s10", "target-acting"),
