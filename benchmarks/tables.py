@@ -221,9 +221,9 @@ def long_runs(records: str, envs: list[str], out: Path | None = None, last: int 
         f"Records: `{shown(RESULTS / records)}`; evaluation every {runs[0].record['eval_freq']:,} steps over "
         f"{runs[0].record['eval_episodes']} episodes (deterministic). steps/s: environment steps per second of training, "
         "evaluations and checkpoints excluded and the warm-up included (none shown for a run still in it), one torch "
-        "thread each, beside up to five other runs on the machine's two "
-        "cores: a record of the runs, not a comparison of speeds (the speed study is). Normalised: "
-        "(SAP - random) / (SAC - random) of the scores, SAC of the same seed.  ",
+        "thread each, beside up to five other runs on the machine's two cores: a record of the runs, not a comparison "
+        "of speeds (the speed study is). Normalised: (SAP - random) / (SAC - random) of the scores, SAC of the same "
+        "seed.  ",
         f"{machines_line(machines)}.  ",
         f"Code: {', '.join(f'`{commit[:7]}{commit[40:]}`' for commit in commits)}.",
     ]
